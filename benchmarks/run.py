@@ -250,12 +250,13 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
     with torch.inference_mode():
         f_rgb = gather_pixels(model.rgb_encoder(rgb_t), pix)
         centred = pts - pts.mean(dim=1, keepdim=True)
-        knn = knn_indices(centred, min(cfg.k, centred.shape[1]))
+        gk = min(cfg.graph_k, centred.shape[1])
+        knn = knn_indices(centred, gk)
         f_equi, f_inv = model.encode_points(centred, nrm, knn)
 
         def stage_vn():
             c = pts - pts.mean(dim=1, keepdim=True)
-            model.encode_points(c, nrm, knn_indices(c, min(cfg.k, c.shape[1])))
+            model.encode_points(c, nrm, knn_indices(c, min(cfg.graph_k, c.shape[1])))
 
         def stage_heads():
             model.offsets(f_rgb, f_equi, f_inv)
@@ -263,16 +264,14 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
 
         times["rgb"] = timed(lambda: gather_pixels(model.rgb_encoder(rgb_t), pix), repeats)
         times["vn"] = timed(stage_vn, repeats)
-        times["knn"] = timed(lambda: knn_indices(centred, min(cfg.k, centred.shape[1])), repeats)
+        times["knn"] = timed(lambda: knn_indices(centred, gk), repeats)
         n_stages = len(cfg.vn_channels)
         pairs.append(
             (
                 f"kNN graph: once per encoder stage ({n_stages}x) -> once per frame, reused",
                 *compare(
-                    lambda: [
-                        knn_indices(centred, min(cfg.k, centred.shape[1])) for _ in range(n_stages)
-                    ],  # fmt: skip
-                    lambda: knn_indices(centred, min(cfg.k, centred.shape[1])),
+                    lambda: [knn_indices(centred, gk) for _ in range(n_stages)],  # fmt: skip
+                    lambda: knn_indices(centred, gk),
                     repeats,
                 ),
             )

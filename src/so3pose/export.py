@@ -193,7 +193,7 @@ def example_inputs(
     """Random inputs of the right shapes and ranges (points ~0.6 m in front of the camera)."""
     g = torch.Generator().manual_seed(seed)
     H, W = image_size
-    k = min(int(model_cfg(model).k), n_points)
+    k = min(int(model_cfg(model).graph_k), n_points)
     points = torch.randn(batch_size, n_points, 3, generator=g) * 0.05
     points += torch.tensor([0.0, 0.0, 0.6])
     normals = torch.nn.functional.normalize(
@@ -274,7 +274,7 @@ def export_onnx(
         proto = onnx.load(str(tmp))
         meta = {
             "image_size": [H, W],
-            "k": int(model_cfg(model).k),
+            "k": int(model_cfg(model).graph_k),
             "n_keypoints": int(model_cfg(model).n_keypoints),
             "n_objects": int(model_cfg(model).n_objects),
             "model_name": str(model_cfg(model).name),

@@ -52,7 +52,7 @@ class OnnxNetwork:
             export ``model`` on first use for each image size.
         model: the torch ``PoseNet`` to export lazily (needed when ``path`` is None).
         threads: intra-op threads of ONNX Runtime (default: ``torch.get_num_threads()``).
-        k: kNN neighbours (default: from the file's metadata or ``model.cfg.k``).
+        k: kNN neighbours (default: from the file's metadata or ``model.cfg.graph_k``).
     """
 
     def __init__(
@@ -81,7 +81,7 @@ class OnnxNetwork:
             self.k = self.k or int(meta["k"])
             self._sessions[self.fixed_size] = _session(path, threads)
         elif self.k is None:
-            self.k = int(model_cfg(model).k)
+            self.k = int(model_cfg(model).graph_k)
 
     def eval(self) -> "OnnxNetwork":
         """No-op (API parity with ``nn.Module``)."""

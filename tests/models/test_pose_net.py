@@ -91,6 +91,22 @@ def test_strict_head_equivariant():
     assert err <= 1e-6
 
 
+def test_dilated_graph_model_strictly_equivariant():
+    model = _model("E+F+S", strict_kp_head=True, vn_dilations=(1, 2, 4)).double().eval()
+    assert model.cfg.graph_k == 64
+    batch = _batch(dtype=torch.float64)
+    fn = _point_fn(model, batch, ["kp_ofst", "ctr_ofst", "seg_logits"])
+    err = assert_equivariant(
+        fn,
+        (batch["points"], batch["normals"]),
+        ("vector", "vector"),
+        out_spec=("vector", "vector", None),
+    )
+    assert err <= 1e-6
+    with pytest.raises(So3poseError, match="vn_dilations"):
+        build_model("small", vn_dilations=(1, 2))
+
+
 def test_concat_head_not_equivariant():
     model = _model("E+F+S").double().eval()
     batch = _batch(dtype=torch.float64)

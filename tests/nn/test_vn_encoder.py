@@ -5,7 +5,7 @@ import torch
 
 from so3pose.errors import So3poseError
 from so3pose.nn.baseline import PointEncoderBaseline
-from so3pose.nn.knn import gather_neighbors, knn_indices
+from so3pose.nn.knn import dilated, gather_neighbors, knn_indices
 from so3pose.nn.vn_encoder import VNEdgeConv, VNPointEncoder
 from so3pose.nn.vn_layers import VNLinearLeakyReLU
 from so3pose.testing import assert_equivariant
@@ -34,6 +34,7 @@ def _warm(enc, pts, nrm):
         {},
         {"use_normals": False, "global_feature": False, "channels": (8, 16)},
         {"share_direction": True, "channels": (8, 8), "k": 8},
+        {"channels": (8, 8, 8), "k": 8, "dilations": (1, 2, 4)},
     ],
 )
 def test_encoder_equivariant(kwargs):
@@ -94,6 +95,25 @@ def test_precomputed_knn_is_used():
     idx = knn_indices(pts, 8)
     torch.testing.assert_close(enc(pts, nrm, knn_idx=idx), enc(pts, nrm))
     assert not torch.allclose(enc(pts, nrm, knn_idx=idx[..., :4]), enc(pts, nrm))
+
+
+def test_dilated_stage_reads_every_dth_neighbour():
+    """Stage s of a dilated encoder is the plain stage on columns 0, d, 2d, ... of the graph."""
+    torch.manual_seed(0)
+    enc = VNPointEncoder(k=4, channels=(6, 6), dilations=(1, 3)).double().eval()
+    assert enc.graph_k == 12
+    pts, nrm = _cloud()
+    idx = knn_indices(pts, 12)
+    assert torch.equal(dilated(idx, 4, 3), idx[..., [0, 3, 6, 9]])
+    x = (pts * enc.input_scale).transpose(1, 2).unsqueeze(1)
+    f1 = enc.stages[0](x, idx[..., :4], nrm.transpose(1, 2).unsqueeze(1))
+    f2 = enc.stages[1](f1, idx[..., [0, 3, 6, 9]])
+    local = torch.cat([f1, f2], dim=1)
+    torch.testing.assert_close(enc(pts, nrm, knn_idx=idx)[:, :12], local)
+    # the default graph is built with graph_k neighbours, so both calls agree
+    torch.testing.assert_close(enc(pts, nrm), enc(pts, nrm, knn_idx=idx))
+    with pytest.raises(So3poseError, match="dilations"):
+        VNPointEncoder(channels=(6, 6), dilations=(1,))
 
 
 @pytest.mark.parametrize("cls", [VNPointEncoder, PointEncoderBaseline])

@@ -62,7 +62,10 @@ class PoseNetConfig:
     vn_channels: tuple[int, ...] = (24, 48, 48)
     """Vector channels of the point-encoder stages."""
     k: int = 16
-    """Neighbours of the kNN graph."""
+    """Neighbours (edges) per point of each point-encoder stage."""
+    vn_dilations: tuple[int, ...] = ()
+    """Per point-encoder stage, the step of the dilated kNN graph (stage s uses every d-th of
+    the ``k * d`` nearest points, a larger neighbourhood for the same cost); empty: all 1."""
     use_normals: bool = True
     """Feed the normals to the point encoder as an extra vector channel."""
     fusion: bool = True
@@ -88,6 +91,11 @@ class PoseNetConfig:
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form notes kept with the config."""
 
+    @property
+    def graph_k(self) -> int:
+        """Neighbours per point of the kNN graph the model needs (``k * max(vn_dilations)``)."""
+        return int(self.k) * max((int(d) for d in self.vn_dilations), default=1)
+
     def validate(self) -> None:
         """Raise :class:`So3poseError` on inconsistent settings."""
         if self.point_encoder not in POINT_ENCODERS:
@@ -96,6 +104,13 @@ class PoseNetConfig:
             )
         if self.strict_kp_head and not self.fusion:
             raise So3poseError("strict_kp_head=True needs fusion=True (invariant weights)")
+        if self.vn_dilations and (
+            len(self.vn_dilations) != len(self.vn_channels) or min(self.vn_dilations) < 1
+        ):
+            raise So3poseError(
+                f"vn_dilations must be one integer >= 1 per stage of vn_channels "
+                f"{tuple(self.vn_channels)}, got {tuple(self.vn_dilations)}"
+            )
         for key in ("n_objects", "n_keypoints", "rgb_channels", "k", "inv_channels", "head_hidden"):
             if int(getattr(self, key)) < 1:
                 raise So3poseError(f"{key} must be >= 1, got {getattr(self, key)}")
@@ -108,7 +123,7 @@ def config_from_dict(cfg: dict[str, Any]) -> PoseNetConfig:
     if unknown:
         raise So3poseError(f"unknown model config keys: {unknown}; known: {sorted(names)}")
     values = dict(cfg)
-    for key in ("rgb_up_channels", "vn_channels", "image_size"):
+    for key in ("rgb_up_channels", "vn_channels", "vn_dilations", "image_size"):
         if key in values:
             values[key] = tuple(int(v) for v in values[key])
     out = PoseNetConfig(**values)
@@ -118,13 +133,18 @@ def config_from_dict(cfg: dict[str, Any]) -> PoseNetConfig:
 
 def _build_point_encoder(cfg: PoseNetConfig) -> nn.Module:
     channels = tuple(int(c) for c in cfg.vn_channels)
+    dilations = cfg.vn_dilations or None
     if cfg.point_encoder == "vn":
         from so3pose.nn.vn_encoder import VNPointEncoder
 
-        return VNPointEncoder(k=cfg.k, channels=channels, use_normals=cfg.use_normals)
+        return VNPointEncoder(
+            k=cfg.k, channels=channels, use_normals=cfg.use_normals, dilations=dilations
+        )
     from so3pose.nn.baseline import PointEncoderBaseline
 
-    return PointEncoderBaseline(k=cfg.k, channels=channels, use_normals=cfg.use_normals)
+    return PointEncoderBaseline(
+        k=cfg.k, channels=channels, use_normals=cfg.use_normals, dilations=dilations
+    )
 
 
 class PoseNet(nn.Module):
@@ -210,7 +230,7 @@ class PoseNet(nn.Module):
         rgb, points, normals, pix_idx = _check_batch(batch)
         f_rgb = gather_pixels(self.rgb_encoder(rgb), pix_idx)
         centred = points - points.mean(dim=1, keepdim=True)
-        knn_idx = knn_indices(centred, min(self.cfg.k, centred.shape[1]))
+        knn_idx = knn_indices(centred, min(self.cfg.graph_k, centred.shape[1]))
         f_equi, f_inv = self.encode_points(centred, normals, knn_idx)
         kp, ctr = self.offsets(f_rgb, f_equi, f_inv)
         return {

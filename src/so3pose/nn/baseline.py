@@ -18,8 +18,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from so3pose.errors import So3poseError
-from so3pose.nn.knn import gather_neighbors, knn_indices
-from so3pose.nn.vn_encoder import check_points
+from so3pose.nn.knn import dilated, gather_neighbors, knn_indices
+from so3pose.nn.vn_encoder import check_dilations, check_points
 
 __all__ = ["EdgeConv", "PointEncoderBaseline"]
 
@@ -60,7 +60,7 @@ class PointEncoderBaseline(nn.Module):
 
     Args:
         k, channels, use_normals, global_feature, global_channels, input_scale, chunk_size,
-            knn_method: as
+            knn_method, dilations: as
             in :class:`VNPointEncoder` (``channels`` counts vector channels; the scalar widths
             are ``width * channels``).
         share_direction: accepted for interface compatibility, unused.
@@ -82,12 +82,15 @@ class PointEncoderBaseline(nn.Module):
         chunk_size: int = 1024,
         knn_method: str = "auto",
         width: int = 3,
+        dilations: tuple[int, ...] | None = None,
     ) -> None:
         super().__init__()
         if k < 1 or not channels or min(channels) < 1 or width < 1:
             raise So3poseError(f"PointEncoderBaseline: bad k={k}, channels={channels}, width")
         del share_direction
         self.k, self.channels = k, tuple(channels)
+        self.dilations = check_dilations(dilations, len(self.channels), "PointEncoderBaseline")
+        self.graph_k = k * max(self.dilations)
         self.use_normals, self.global_feature = use_normals, global_feature
         self.input_scale, self.chunk_size = input_scale, chunk_size
         self.knn_method = knn_method
@@ -122,7 +125,7 @@ class PointEncoderBaseline(nn.Module):
         check_points(points, "points")
         b, n, _ = points.shape
         if knn_idx is None:
-            knn_idx = knn_indices(points, min(self.k, n), self.chunk_size, self.knn_method)
+            knn_idx = knn_indices(points, min(self.graph_k, n), self.chunk_size, self.knn_method)
         elif knn_idx.dim() != 3 or knn_idx.shape[:2] != (b, n):
             raise So3poseError(f"knn_idx must have shape ({b}, {n}, k), got {tuple(knn_idx.shape)}")
         f = (points * self.input_scale).transpose(1, 2)  # (B, 3, N)
@@ -133,8 +136,8 @@ class PointEncoderBaseline(nn.Module):
             check_points(normals, "normals", b, n)
             g = normals.to(f.dtype).transpose(1, 2)
         feats = []
-        for stage in self.stages:
-            f = stage(f, knn_idx, g)
+        for stage, d in zip(self.stages, self.dilations, strict=True):
+            f = stage(f, dilated(knn_idx, self.k, d), g)
             g = None
             feats.append(f)
         out = torch.cat(feats, dim=1)

@@ -17,7 +17,7 @@ from torch import Tensor
 
 from so3pose.errors import So3poseError
 
-__all__ = ["gather_neighbors", "knn_indices"]
+__all__ = ["dilated", "gather_neighbors", "knn_indices"]
 
 
 @torch.no_grad()
@@ -109,3 +109,21 @@ def gather_neighbors(x: Tensor, idx: Tensor) -> Tensor:
     flat = x.reshape(b, -1, n)
     index = idx.reshape(b, 1, m * kk).expand(b, flat.shape[1], m * kk)  # stride-0, no copy
     return torch.gather(flat, 2, index).reshape(b, *mid, m, kk)
+
+
+def dilated(idx: Tensor, k: int, dilation: int) -> Tensor:
+    """Every ``dilation``-th of the first ``k * dilation`` neighbours (DGCNN's dilated kNN).
+
+    Args:
+        idx: ``(B, N, k')`` neighbour indices sorted by distance (column 0: the point itself).
+        k: neighbours to keep.
+        dilation: step between kept columns; 1 keeps the ``k`` nearest.
+
+    Returns:
+        ``(B, N, min(k, ceil(k' / dilation)))`` indices: columns ``0, d, 2d, ...`` (the point
+        itself first), so the same number of edges covers a neighbourhood ``dilation`` times
+        larger in point count.
+    """
+    if k < 1 or dilation < 1:
+        raise So3poseError(f"dilated: k and dilation must be >= 1, got {k}, {dilation}")
+    return idx[:, :, : k * dilation : dilation]

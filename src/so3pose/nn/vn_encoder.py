@@ -16,7 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from so3pose.errors import So3poseError
-from so3pose.nn.knn import gather_neighbors, knn_indices
+from so3pose.nn.knn import dilated, gather_neighbors, knn_indices
 from so3pose.nn.vn_layers import (
     VNBatchNorm,
     VNLinear,
@@ -26,7 +26,7 @@ from so3pose.nn.vn_layers import (
     vn_bn_leaky_relu,
 )
 
-__all__ = ["VNEdgeConv", "VNPointEncoder", "check_points"]
+__all__ = ["VNEdgeConv", "VNPointEncoder", "check_dilations", "check_points"]
 
 
 def check_points(x: Tensor, name: str, b: int | None = None, n: int | None = None) -> None:
@@ -35,6 +35,16 @@ def check_points(x: Tensor, name: str, b: int | None = None, n: int | None = Non
         raise So3poseError(f"{name} must have shape (B, N, 3), got {tuple(x.shape)}")
     if (b is not None and x.shape[0] != b) or (n is not None and x.shape[1] != n):
         raise So3poseError(f"{name} must have shape ({b}, {n}, 3), got {tuple(x.shape)}")
+
+
+def check_dilations(dilations: tuple[int, ...] | None, n_stages: int, name: str) -> tuple[int, ...]:
+    """Per-stage kNN dilations (default all 1); raise :class:`So3poseError` if malformed."""
+    if dilations is None:
+        return (1,) * n_stages
+    out = tuple(int(d) for d in dilations)
+    if len(out) != n_stages or min(out) < 1:
+        raise So3poseError(f"{name}: dilations must be {n_stages} integers >= 1, got {dilations}")
+    return out
 
 
 class VNEdgeConv(nn.Module):
@@ -134,10 +144,15 @@ class VNPointEncoder(nn.Module):
         knn_method: ``"auto"`` (cKDTree on CPU, chunked brute force elsewhere), ``"brute"``
             or ``"kdtree"``; see :func:`so3pose.nn.knn.knn_indices`.
         point_chunk: eval-mode chunking of the edge convolutions (see :class:`VNEdgeConv`).
+        dilations: per stage, the step of the dilated kNN graph (stage s uses every
+            ``dilations[s]``-th of the ``k * dilations[s]`` nearest points: the same number of
+            edges over a larger neighbourhood); default all 1. The kNN graph must then hold
+            ``graph_k = k * max(dilations)`` neighbours.
 
     Attributes:
         out_channels: ``Cv = sum(channels) + global_channels`` (without the global part when
             ``global_feature`` is False).
+        graph_k: neighbours per point the kNN graph must hold (``k * max(dilations)``).
 
     Convention: equivariant about the origin: pass centred points (the model subtracts the
     per-sample mean). Rotating points and normals by R rotates every vector of ``F_equi`` by R.
@@ -155,11 +170,14 @@ class VNPointEncoder(nn.Module):
         chunk_size: int = 1024,
         knn_method: str = "auto",
         point_chunk: int = 512,
+        dilations: tuple[int, ...] | None = None,
     ) -> None:
         super().__init__()
         if k < 1 or not channels or min(channels) < 1:
             raise So3poseError(f"VNPointEncoder: bad k={k} or channels={channels}")
         self.k, self.channels = k, tuple(channels)
+        self.dilations = check_dilations(dilations, len(self.channels), "VNPointEncoder")
+        self.graph_k = k * max(self.dilations)
         self.use_normals, self.global_feature = use_normals, global_feature
         self.input_scale, self.chunk_size = input_scale, chunk_size
         self.knn_method = knn_method
@@ -187,7 +205,8 @@ class VNPointEncoder(nn.Module):
             points: ``(B, N, 3)`` centred points, metres (any frame).
             normals: ``(B, N, 3)`` unit normals in the same frame; required when
                 ``use_normals`` (ignored otherwise).
-            knn_idx: optional precomputed ``(B, N, k')`` neighbour indices of ``points``.
+            knn_idx: optional precomputed ``(B, N, k')`` neighbour indices of ``points``
+                (``k' = graph_k`` unless N is smaller).
 
         Returns:
             ``F_equi``: ``(B, out_channels, 3, N)`` equivariant per-point features.
@@ -195,7 +214,7 @@ class VNPointEncoder(nn.Module):
         check_points(points, "points")
         b, n, _ = points.shape
         if knn_idx is None:
-            knn_idx = knn_indices(points, min(self.k, n), self.chunk_size, self.knn_method)
+            knn_idx = knn_indices(points, min(self.graph_k, n), self.chunk_size, self.knn_method)
         elif knn_idx.dim() != 3 or knn_idx.shape[:2] != (b, n):
             raise So3poseError(f"knn_idx must have shape ({b}, {n}, k), got {tuple(knn_idx.shape)}")
         x = (points * self.input_scale).transpose(1, 2).unsqueeze(1)  # (B, 1, 3, N)
@@ -207,8 +226,8 @@ class VNPointEncoder(nn.Module):
             g = normals.to(x.dtype).transpose(1, 2).unsqueeze(1)
         feats = []
         f = x
-        for stage in self.stages:
-            f = stage(f, knn_idx, g)
+        for stage, d in zip(self.stages, self.dilations, strict=True):
+            f = stage(f, dilated(knn_idx, self.k, d), g)
             g = None
             feats.append(f)
         local = torch.cat(feats, dim=1)
