@@ -35,6 +35,7 @@ def _warm(enc, pts, nrm):
         {"use_normals": False, "global_feature": False, "channels": (8, 16)},
         {"share_direction": True, "channels": (8, 8), "k": 8},
         {"channels": (8, 8, 8), "k": 8, "dilations": (1, 2, 4)},
+        {"channels": (8, 8), "k": 8, "dilations": (1, 4), "global_pool": "region"},
     ],
 )
 def test_encoder_equivariant(kwargs):
@@ -114,6 +115,23 @@ def test_dilated_stage_reads_every_dth_neighbour():
     torch.testing.assert_close(enc(pts, nrm), enc(pts, nrm, knn_idx=idx))
     with pytest.raises(So3poseError, match="dilations"):
         VNPointEncoder(channels=(6, 6), dilations=(1,))
+
+
+def test_region_pool_is_the_neighbourhood_mean():
+    torch.manual_seed(0)
+    enc = VNPointEncoder(k=4, channels=(6, 6), dilations=(1, 4), global_pool="region").double()
+    enc.eval()
+    pts, nrm = _cloud()
+    idx = knn_indices(pts, 16)
+    out = enc(pts, nrm, knn_idx=idx)
+    local = out[:, :12]
+    glob = enc.global_block(local)
+    per_point = glob.permute(0, 3, 1, 2)  # (B, N, Cg, 3)
+    rows = torch.arange(2)[:, None, None]
+    expected = per_point[rows, idx[:, :, ::2]].mean(2).permute(0, 2, 3, 1)  # (B, Cg, 3, N)
+    torch.testing.assert_close(out[:, 12:], expected)
+    with pytest.raises(So3poseError, match="global_pool"):
+        VNPointEncoder(global_pool="object")
 
 
 @pytest.mark.parametrize("cls", [VNPointEncoder, PointEncoderBaseline])

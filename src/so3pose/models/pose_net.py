@@ -66,6 +66,9 @@ class PoseNetConfig:
     vn_dilations: tuple[int, ...] = ()
     """Per point-encoder stage, the step of the dilated kNN graph (stage s uses every d-th of
     the ``k * d`` nearest points, a larger neighbourhood for the same cost); empty: all 1."""
+    vn_global: str = "scene"
+    """Global feature of the VN encoder: ``scene`` (mean over all points) or ``region`` (mean
+    over every second of the ``graph_k`` nearest points: context of about one object)."""
     use_normals: bool = True
     """Feed the normals to the point encoder as an extra vector channel."""
     fusion: bool = True
@@ -138,12 +141,20 @@ def _build_point_encoder(cfg: PoseNetConfig) -> nn.Module:
         from so3pose.nn.vn_encoder import VNPointEncoder
 
         return VNPointEncoder(
-            k=cfg.k, channels=channels, use_normals=cfg.use_normals, dilations=dilations
+            k=cfg.k,
+            channels=channels,
+            use_normals=cfg.use_normals,
+            dilations=dilations,
+            global_pool=cfg.vn_global,
         )
     from so3pose.nn.baseline import PointEncoderBaseline
 
     return PointEncoderBaseline(
-        k=cfg.k, channels=channels, use_normals=cfg.use_normals, dilations=dilations
+        k=cfg.k,
+        channels=channels,
+        use_normals=cfg.use_normals,
+        dilations=dilations,
+        global_pool=cfg.vn_global,
     )
 
 

@@ -60,7 +60,7 @@ class PointEncoderBaseline(nn.Module):
 
     Args:
         k, channels, use_normals, global_feature, global_channels, input_scale, chunk_size,
-            knn_method, dilations: as
+            knn_method, dilations, global_pool, region_step: as
             in :class:`VNPointEncoder` (``channels`` counts vector channels; the scalar widths
             are ``width * channels``).
         share_direction: accepted for interface compatibility, unused.
@@ -83,6 +83,8 @@ class PointEncoderBaseline(nn.Module):
         knn_method: str = "auto",
         width: int = 3,
         dilations: tuple[int, ...] | None = None,
+        global_pool: str = "scene",
+        region_step: int = 2,
     ) -> None:
         super().__init__()
         if k < 1 or not channels or min(channels) < 1 or width < 1:
@@ -91,6 +93,9 @@ class PointEncoderBaseline(nn.Module):
         self.k, self.channels = k, tuple(channels)
         self.dilations = check_dilations(dilations, len(self.channels), "PointEncoderBaseline")
         self.graph_k = k * max(self.dilations)
+        if global_pool not in ("scene", "region") or region_step < 1:
+            raise So3poseError(f"PointEncoderBaseline: bad global_pool {global_pool!r}")
+        self.global_pool, self.region_step = global_pool, region_step
         self.use_normals, self.global_feature = use_normals, global_feature
         self.input_scale, self.chunk_size = input_scale, chunk_size
         self.knn_method = knn_method
@@ -142,8 +147,12 @@ class PointEncoderBaseline(nn.Module):
             feats.append(f)
         out = torch.cat(feats, dim=1)
         if self.global_mlp is not None:
-            glob = self.global_mlp(out).amax(dim=-1, keepdim=True)
-            out = torch.cat([out, glob.expand(-1, -1, n)], dim=1)
+            glob = self.global_mlp(out)  # (B, C, N)
+            if self.global_pool == "region":
+                glob = gather_neighbors(glob, knn_idx[:, :, :: self.region_step]).amax(dim=-1)
+            else:
+                glob = glob.amax(dim=-1, keepdim=True).expand(-1, -1, n)
+            out = torch.cat([out, glob], dim=1)
         if self.project is not None:
             out = self.project(out)
         return out.reshape(b, self.out_channels, 3, n)

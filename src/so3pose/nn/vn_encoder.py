@@ -136,6 +136,11 @@ class VNPointEncoder(nn.Module):
         global_feature: append a global feature (VN block on the concatenated stages, mean over
             the points) to every point.
         global_channels: channels of the global feature (default ``channels[-1]``).
+        global_pool: ``"scene"``: the global feature is the mean over all points (one vector
+            list per cloud); ``"region"``: the mean over each point's graph neighbourhood (every
+            ``region_step``-th of its ``graph_k`` nearest points), a per-point context that
+            covers an object rather than the whole scene. Both are equivariant.
+        region_step: column step of the region mean (see ``global_pool``).
         share_direction: share the leaky-ReLU direction across channels (cheaper).
         input_scale: the points are multiplied by this factor first (default 10: decimetres),
             so that neighbour offsets are large compared with the EPS guard of the VN layers.
@@ -171,10 +176,18 @@ class VNPointEncoder(nn.Module):
         knn_method: str = "auto",
         point_chunk: int = 512,
         dilations: tuple[int, ...] | None = None,
+        global_pool: str = "scene",
+        region_step: int = 2,
     ) -> None:
         super().__init__()
         if k < 1 or not channels or min(channels) < 1:
             raise So3poseError(f"VNPointEncoder: bad k={k} or channels={channels}")
+        if global_pool not in ("scene", "region") or region_step < 1:
+            raise So3poseError(
+                f"VNPointEncoder: global_pool must be 'scene' or 'region' and region_step >= 1, "
+                f"got {global_pool!r}, {region_step}"
+            )
+        self.global_pool, self.region_step = global_pool, region_step
         self.k, self.channels = k, tuple(channels)
         self.dilations = check_dilations(dilations, len(self.channels), "VNPointEncoder")
         self.graph_k = k * max(self.dilations)
@@ -233,5 +246,9 @@ class VNPointEncoder(nn.Module):
         local = torch.cat(feats, dim=1)
         if self.global_block is None:
             return local
-        glob = self.global_block(local).mean(dim=-1, keepdim=True)  # (B, Cg, 3, 1)
+        glob = self.global_block(local)  # (B, Cg, 3, N)
+        if self.global_pool == "region":
+            region = gather_neighbors(glob, knn_idx[:, :, :: self.region_step])  # (B,Cg,3,N,r)
+            return torch.cat([local, region.mean(dim=-1)], dim=1)
+        glob = glob.mean(dim=-1, keepdim=True)  # (B, Cg, 3, 1)
         return torch.cat([local, glob.expand(-1, -1, -1, n)], dim=1)
