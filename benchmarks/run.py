@@ -262,7 +262,17 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
             model.offsets(f_rgb, f_equi, f_inv)
             model.segment(f_rgb, f_equi, f_inv)
 
-        times["rgb"] = timed(lambda: gather_pixels(model.rgb_encoder(rgb_t), pix), repeats)
+        times["rgb"] = timed(lambda: model.rgb_encoder.features_at(rgb_t, pix), repeats)
+        pairs.append(
+            (
+                "2D encoder: full-resolution map + gather -> last layers at the points only",
+                *compare(
+                    lambda: gather_pixels(model.rgb_encoder(rgb_t), pix),
+                    lambda: model.rgb_encoder.features_at(rgb_t, pix),
+                    repeats,
+                ),
+            )
+        )
         times["vn"] = timed(stage_vn, repeats)
         times["knn"] = timed(lambda: knn_indices(centred, gk), repeats)
         n_stages = len(cfg.vn_channels)
@@ -277,6 +287,18 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
             )
         )
         times["heads"] = timed(stage_heads, repeats)
+        if cfg.strict_kp_head:
+            w_head = torch.randn(1, cfg.n_keypoints, f_equi.shape[1], f_equi.shape[-1])
+            pairs.append(
+                (
+                    "strict offset head sum_c w v: einsum -> broadcast product + sum",
+                    *compare(
+                        lambda: torch.einsum("bkcn,bcdn->bknd", w_head, f_equi),
+                        lambda: model.kp_head.combine(w_head, f_equi),
+                        repeats,
+                    ),
+                )
+            )
         times["network (torch)"] = timed(lambda: model(batch), repeats)
         # E2I invariant coordinates on the real F_equi and frame T of this frame
         if model.e2i is not None:

@@ -45,7 +45,7 @@ class TrainConfig:
     batch_size: int = 4
     """Batch size per process (DDP: per rank)."""
     n_points: int | None = None
-    """Points sampled per frame; ``None``: 12800 for ``paper``, 2048 otherwise."""
+    """Points sampled per frame; ``None``: 12800 for ``paper``, 1024 otherwise."""
     n_keypoints: int = 8
     image_scale: float = 1.0
     """Resize the RGB image by this factor before the network (points keep full resolution)."""
@@ -111,7 +111,7 @@ class TrainConfig:
     def resolved_n_points(self) -> int:
         if self.n_points is not None:
             return self.n_points
-        return 12800 if self.model == "paper" else 2048
+        return 12800 if self.model == "paper" else 1024
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

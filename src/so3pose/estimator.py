@@ -95,7 +95,7 @@ class Estimator:
         model = build_model_from_config(ckpt["model_config"])
         load_model_state(model, ckpt, str(file))
         train_cfg = ckpt.get("train_config") or {}
-        n_points = train_cfg.get("n_points") or ckpt["model_config"].get("n_points") or 2048
+        n_points = train_cfg.get("n_points") or ckpt["model_config"].get("n_points") or 1024
         return cls(
             model,
             ckpt["obj_ids"],

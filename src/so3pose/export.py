@@ -177,10 +177,7 @@ class ExportedNetwork(nn.Module):
     ) -> tuple[Tensor, Tensor, Tensor]:
         """The three network outputs, as :meth:`PoseNet.forward` with ``knn_idx`` given."""
         m: Any = self.model
-        feat = m.rgb_encoder(rgb)  # (B, Cr, H, W)
-        b, c = feat.shape[0], feat.shape[1]
-        idx = pix_idx.unsqueeze(1).expand(b, c, pix_idx.shape[1])
-        f_rgb = feat.flatten(2).gather(2, idx)  # (B, Cr, N)
+        f_rgb = m.rgb_encoder.features_at(rgb, pix_idx, check=False)  # (B, Cr, N)
         centred = points - points.mean(dim=1, keepdim=True)
         f_equi, f_inv = m.encode_points(centred, normals, knn_idx)
         kp, ctr = m.offsets(f_rgb, f_equi, f_inv)

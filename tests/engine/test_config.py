@@ -9,7 +9,7 @@ from so3pose.errors import So3poseError
 
 def test_defaults_and_roundtrip():
     cfg = TrainConfig(data=["d"], out="r")
-    assert cfg.epochs == 10 and cfg.resolved_n_points == 2048
+    assert cfg.epochs == 10 and cfg.resolved_n_points == 1024
     assert TrainConfig(data=["d"], out="r", model="paper").resolved_n_points == 12800
     again = TrainConfig.from_dict(cfg.to_dict() | {"unknown_future_key": 1})
     assert again == cfg

@@ -88,3 +88,28 @@ def test_gather_pixels_out_of_range():
         gather_pixels(feat, torch.tensor([[-1]]))
     with pytest.raises(So3poseError, match="pix_idx"):
         gather_pixels(feat, torch.tensor([1, 2]))
+
+
+@pytest.mark.parametrize("size", [(64, 80), (60, 84)])
+def test_features_at_equals_full_map_then_gather(size):
+    """The pixel-only evaluation of the last layers is the full map gathered (eval mode)."""
+    torch.manual_seed(0)
+    enc = RGBEncoder("resnet18", 16, n_stages=2, psp_channels=32, up_channels=(16, 8, 8))
+    enc.train()
+    with torch.no_grad():
+        for _ in range(2):  # non-trivial running statistics
+            enc(torch.rand(2, 3, *size))
+    enc.eval().double()
+    H, W = size
+    rgb = torch.rand(2, 3, H, W, dtype=torch.float64)
+    pix = torch.randint(0, H * W, (2, 300))
+    pix[0, :4] = torch.tensor([0, W - 1, (H - 1) * W, H * W - 1])  # corners: zero padding
+    torch.testing.assert_close(
+        enc.features_at(rgb, pix), gather_pixels(enc(rgb), pix), rtol=0, atol=1e-12
+    )
+    with pytest.raises(So3poseError, match="out of range"):
+        enc.features_at(rgb, pix + H * W)
+    enc.train()  # batch statistics over all pixels: the full map is used
+    torch.manual_seed(1)
+    a = enc.features_at(rgb, pix)
+    torch.testing.assert_close(a, gather_pixels(enc(rgb), pix))

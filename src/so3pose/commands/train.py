@@ -38,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--points",
         type=int,
         default=None,
-        help="points sampled per frame (default 12800 for paper, else 2048)",
+        help="points sampled per frame (default 12800 for paper, else 1024)",
     )
     parser.add_argument(
         "--image-scale",

@@ -4,7 +4,7 @@ Names (DESIGN §6):
 
 - ``small`` / ``E+F+S`` (default): ResNet-18 truncated after layer2 (output stride 8, as PSPNet's
   dilated trunk) + pyramid pooling, Cr = 64, VN encoder (24, 48, 48) + global, E2I, fusion heads,
-  SO3 loss; meant for CPU training with ~2048 points and 240x320 images.
+  SO3 loss; meant for CPU training and inference with 1024 points and 240x320 images.
 - ``E``: no E2I; both heads read ``[F_rgb, F_equi flattened]``; no SO3 loss.
 - ``E+F``: E2I + the two fusion modules; no SO3 loss.
 - ``baseline``: like ``E+F`` with the non-equivariant point encoder of similar size.

@@ -27,7 +27,7 @@ from torch import Tensor, nn
 
 from so3pose.errors import So3poseError
 from so3pose.losses import focal_loss, offset_l1_loss, so3_loss
-from so3pose.nn.cnn import RGBEncoder, gather_pixels
+from so3pose.nn.cnn import RGBEncoder
 from so3pose.nn.e2i import E2ILayer
 from so3pose.nn.heads import EquivariantOffsetHead, OffsetHead, SegHead
 from so3pose.nn.knn import knn_indices
@@ -87,7 +87,7 @@ class PoseNetConfig:
     so3_weight: float = 0.5
     """Loss weights (paper: 1, 1, 1, 0.5); so3_weight 0 turns the SO3 loss off."""
     focal_gamma: float = 2.0
-    n_points: int = 2048
+    n_points: int = 1024
     """Points per sample the model is meant for (reference for data sampling)."""
     image_size: tuple[int, int] = (240, 320)
     """(H, W) the model is meant for (reference; any size works)."""
@@ -239,7 +239,7 @@ class PoseNet(nn.Module):
             :meth:`compute_losses`.
         """
         rgb, points, normals, pix_idx = _check_batch(batch)
-        f_rgb = gather_pixels(self.rgb_encoder(rgb), pix_idx)
+        f_rgb = self.rgb_encoder.features_at(rgb, pix_idx)  # = gather_pixels(encoder(rgb))
         centred = points - points.mean(dim=1, keepdim=True)
         knn_idx = knn_indices(centred, min(self.cfg.graph_k, centred.shape[1]))
         f_equi, f_inv = self.encode_points(centred, normals, knn_idx)

@@ -141,6 +141,18 @@ class RGBEncoder(nn.Module):
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
+    def _last_block_input(self, rgb: Tensor) -> Tensor:
+        """Everything before the last upsampling block's conv: (B, c, 2h, 2w) upsampled map."""
+        if rgb.dim() != 4 or rgb.shape[1] != 3:
+            raise So3poseError(f"RGBEncoder: rgb must be (B, 3, H, W), got {tuple(rgb.shape)}")
+        mean, std = self.get_buffer("mean"), self.get_buffer("std")
+        x = (rgb - mean.to(rgb.dtype)) / std.to(rgb.dtype)
+        # channels-last runs the convolutions 1.3-1.4x faster on CPU (benchmarks/run.py pair)
+        x = self.psp(self.trunk(x.contiguous(memory_format=torch.channels_last)))
+        for block in self.up[:-1]:
+            x = block(F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False))
+        return F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)
+
     def forward(self, rgb: Tensor) -> Tensor:
         """Encode images.
 
@@ -150,18 +162,54 @@ class RGBEncoder(nn.Module):
         Returns:
             (B, Cr, H, W) per-pixel features at the full input resolution.
         """
-        if rgb.dim() != 4 or rgb.shape[1] != 3:
-            raise So3poseError(f"RGBEncoder: rgb must be (B, 3, H, W), got {tuple(rgb.shape)}")
-        size = rgb.shape[-2:]
-        mean, std = self.get_buffer("mean"), self.get_buffer("std")
-        x = (rgb - mean.to(rgb.dtype)) / std.to(rgb.dtype)
-        # channels-last runs the convolutions 1.3-1.4x faster on CPU (benchmarks/run.py pair)
-        x = self.psp(self.trunk(x.contiguous(memory_format=torch.channels_last)))
-        for block in self.up:
-            x = block(F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False))
-        if x.shape[-2:] != size:
-            x = F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+        x = self.up[-1](self._last_block_input(rgb))
+        if x.shape[-2:] != rgb.shape[-2:]:
+            x = F.interpolate(x, size=rgb.shape[-2:], mode="bilinear", align_corners=False)
         return self.head(x).contiguous()
+
+    def features_at(self, rgb: Tensor, pix_idx: Tensor, check: bool = True) -> Tensor:
+        """``gather_pixels(self(rgb), pix_idx)``, computing the full-resolution layers only there.
+
+        The last upsampling block (3x3 conv, batch norm, ReLU) and the 1x1 head are evaluated at
+        the N requested pixels from their 3x3 input patches instead of at all H*W pixels: the
+        same values (eval mode) for about a third fewer FLOPs of the ``small`` encoder. In
+        training mode (batch statistics over all pixels) and for image sizes that are not a
+        multiple of 8 it falls back to the full map.
+
+        Args:
+            rgb: (B, 3, H, W) float images in [0, 1].
+            pix_idx: (B, N) int64 flat pixel indices ``v * W + u``.
+            check: validate ``pix_idx`` (off when tracing for export).
+
+        Returns:
+            (B, Cr, N) features of the requested pixels.
+        """
+        H, W = rgb.shape[-2:]
+        last = self.up[-1]
+        assert isinstance(last, nn.Sequential)
+        conv, bn = last[0], last[1]
+        if self.training or H % 8 or W % 8 or not isinstance(bn, nn.BatchNorm2d):
+            return gather_pixels(self(rgb), pix_idx)
+        x = self._last_block_input(rgb)  # (B, c, H, W)
+        B, c = x.shape[:2]
+        if check:
+            _check_pix_idx(pix_idx, B, H, W)
+        padded = F.pad(x, (1, 1, 1, 1)).flatten(2)  # zero padding, as the conv: (B, c, (H+2)(W+2))
+        v, u = pix_idx // W, pix_idx % W
+        taps = [(v + dv) * (W + 2) + (u + du) for dv in range(3) for du in range(3)]
+        idx = torch.stack(taps, dim=-1).flatten(1)  # (B, N*9), (kh, kw) order of the weight
+        patches = padded.gather(2, idx.unsqueeze(1).expand(B, c, idx.shape[1]))
+        patches = patches.view(B, c, -1, 9).permute(0, 2, 1, 3).flatten(2)  # (B, N, c*9)
+        assert isinstance(conv, nn.Conv2d)
+        y = patches @ conv.weight.flatten(1).t()  # (B, N, c_up)
+        assert bn.running_mean is not None and bn.running_var is not None
+        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        y = torch.relu(y * scale + (bn.bias - bn.running_mean * scale))
+        head_w = self.head.weight.flatten(1)  # (Cr, c_up)
+        out = y @ head_w.t()
+        if self.head.bias is not None:
+            out = out + self.head.bias
+        return out.transpose(1, 2).contiguous()
 
 
 def gather_pixels(feat: Tensor, pix_idx: Tensor) -> Tensor:
@@ -175,6 +223,12 @@ def gather_pixels(feat: Tensor, pix_idx: Tensor) -> Tensor:
         (B, C, N) features of the points' pixels.
     """
     B, C, H, W = feat.shape
+    _check_pix_idx(pix_idx, B, H, W)
+    idx = pix_idx.long().unsqueeze(1).expand(B, C, pix_idx.shape[1])
+    return feat.flatten(2).gather(2, idx)
+
+
+def _check_pix_idx(pix_idx: Tensor, B: int, H: int, W: int) -> None:
     if pix_idx.dim() != 2 or pix_idx.shape[0] != B:
         raise So3poseError(f"pix_idx must be (B={B}, N), got {tuple(pix_idx.shape)}")
     if pix_idx.numel() and (int(pix_idx.min()) < 0 or int(pix_idx.max()) >= H * W):
@@ -182,5 +236,3 @@ def gather_pixels(feat: Tensor, pix_idx: Tensor) -> Tensor:
             f"pix_idx out of range [0, {H * W}) for {H}x{W} images "
             f"(min {int(pix_idx.min())}, max {int(pix_idx.max())})"
         )
-    idx = pix_idx.long().unsqueeze(1).expand(B, C, pix_idx.shape[1])
-    return feat.flatten(2).gather(2, idx)

@@ -129,5 +129,13 @@ class EquivariantOffsetHead(nn.Module):
                 f"EquivariantOffsetHead: vectors must be (B, {self.c_vector}, 3, N) = "
                 f"{(B, self.c_vector, 3, N)}, got {tuple(vectors.shape)}"
             )
-        w = self.weights(scalars).view(B, self.n_out, self.c_vector, N)
-        return torch.einsum("bkcn,bcdn->bknd", w, vectors)
+        return self.combine(self.weights(scalars).view(B, self.n_out, self.c_vector, N), vectors)
+
+    @staticmethod
+    def combine(w: Tensor, vectors: Tensor) -> Tensor:
+        """``o[b, k, n] = sum_c w[b, k, c, n] v[b, c, :, n]``: (B,K,C,N), (B,C,3,N) -> (B,K,N,3).
+
+        A broadcast product and a sum over c: about 9x faster on CPU than the equivalent
+        ``einsum``, which runs N tiny (K, C) @ (C, 3) matmuls (``benchmarks/run.py`` pair).
+        """
+        return (w.unsqueeze(3) * vectors.unsqueeze(1)).sum(dim=2).transpose(2, 3)
