@@ -259,8 +259,8 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
             model.encode_points(c, nrm, knn_indices(c, min(cfg.graph_k, c.shape[1])))
 
         def stage_heads():
-            model.offsets(f_rgb, f_equi, f_inv)
-            model.segment(f_rgb, f_equi, f_inv)
+            seg = model.segment(f_rgb, f_equi, f_inv)
+            model.offsets(f_rgb, f_equi, f_inv, centred, seg)
 
         times["rgb"] = timed(lambda: model.rgb_encoder.features_at(rgb_t, pix), repeats)
         pairs.append(

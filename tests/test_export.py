@@ -94,8 +94,15 @@ def test_onnx_outputs_match_pytorch(exported, n_points, batch_size):
         assert float((out[key] - ref[key]).abs().max()) <= 1e-4, key
 
 
-def test_variant_export_baseline_encoder_strict_head(tmp_path):
-    model = _tiny_model(point_encoder="baseline", strict_kp_head=True)
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"point_encoder": "baseline", "strict_kp_head": True},
+        {"strict_kp_head": True, "vn_dilations": (1, 2, 2), "instance_context": True},
+    ],
+)
+def test_variant_export_matches(tmp_path, overrides):
+    model = _tiny_model(**overrides)
     path = export_onnx(model, tmp_path / "v.onnx", n_points=200, image_size=SIZE)
     batch = _batch(model, 333, batch_size=1)
     with torch.no_grad():

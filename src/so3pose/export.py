@@ -180,8 +180,9 @@ class ExportedNetwork(nn.Module):
         f_rgb = m.rgb_encoder.features_at(rgb, pix_idx, check=False)  # (B, Cr, N)
         centred = points - points.mean(dim=1, keepdim=True)
         f_equi, f_inv = m.encode_points(centred, normals, knn_idx)
-        kp, ctr = m.offsets(f_rgb, f_equi, f_inv)
-        return m.segment(f_rgb, f_equi, f_inv), kp, ctr
+        seg = m.segment(f_rgb, f_equi, f_inv)
+        kp, ctr = m.offsets(f_rgb, f_equi, f_inv, centred, seg)
+        return seg, kp, ctr
 
 
 def example_inputs(

@@ -91,8 +91,12 @@ def test_strict_head_equivariant():
     assert err <= 1e-6
 
 
-def test_dilated_graph_model_strictly_equivariant():
-    model = _model("E+F+S", strict_kp_head=True, vn_dilations=(1, 2, 4)).double().eval()
+@pytest.mark.parametrize("instance_context", [False, True])
+def test_dilated_graph_model_strictly_equivariant(instance_context):
+    model = _model(
+        "E+F+S", strict_kp_head=True, vn_dilations=(1, 2, 4), instance_context=instance_context
+    )
+    model = model.double().eval()
     assert model.cfg.graph_k == 64
     batch = _batch(dtype=torch.float64)
     fn = _point_fn(model, batch, ["kp_ofst", "ctr_ofst", "seg_logits"])

@@ -30,6 +30,7 @@ from so3pose.losses import focal_loss, offset_l1_loss, so3_loss
 from so3pose.nn.cnn import RGBEncoder
 from so3pose.nn.e2i import E2ILayer
 from so3pose.nn.heads import EquivariantOffsetHead, OffsetHead, SegHead
+from so3pose.nn.instance_context import InstanceContext
 from so3pose.nn.knn import knn_indices
 
 POINT_ENCODERS = ("vn", "baseline")
@@ -69,6 +70,12 @@ class PoseNetConfig:
     vn_global: str = "scene"
     """Global feature of the VN encoder: ``scene`` (mean over all points) or ``region`` (mean
     over every second of the ``graph_k`` nearest points: context of about one object)."""
+    instance_context: bool = False
+    """Give the offset heads object-level context: VN features pooled over each predicted
+    object and each point's position relative to its object's centroid
+    (:class:`so3pose.nn.instance_context.InstanceContext`)."""
+    context_channels: int = 32
+    """Vector channels of the pooled object features (with ``instance_context``)."""
     use_normals: bool = True
     """Feed the normals to the point encoder as an extra vector channel."""
     fusion: bool = True
@@ -182,6 +189,13 @@ class PoseNet(nn.Module):
         cr, ci, hid, K = cfg.rgb_channels, cfg.inv_channels, cfg.head_hidden, cfg.n_keypoints
         self.e2i = E2ILayer(cv, ci, orthonormalize=cfg.e2i_orthonormalize) if cfg.fusion else None
         self.seg_head = SegHead(cr + (ci if cfg.fusion else 3 * cv), cfg.n_objects, hid)
+        self.context: InstanceContext | None = None
+        self.e2i_offsets: E2ILayer | None = None
+        if cfg.instance_context:
+            self.context = InstanceContext(cv, cfg.context_channels)
+            cv += self.context.out_channels
+            if cfg.strict_kp_head:  # invariant weights of the extended vectors
+                self.e2i_offsets = E2ILayer(cv, ci, orthonormalize=cfg.e2i_orthonormalize)
         self.kp_head: nn.Module
         self.ctr_head: nn.Module
         if cfg.strict_kp_head:
@@ -207,8 +221,25 @@ class PoseNet(nn.Module):
         geo = f_inv if f_inv is not None else f_equi.flatten(1, 2)
         return self.seg_head(torch.cat([f_rgb, geo], dim=1))
 
-    def offsets(self, f_rgb: Tensor, f_equi: Tensor, f_inv: Tensor | None) -> tuple[Tensor, Tensor]:
-        """Keypoint (B,K,N,3) and centre (B,1,N,3) offsets from the fused features."""
+    def offsets(
+        self,
+        f_rgb: Tensor,
+        f_equi: Tensor,
+        f_inv: Tensor | None,
+        centred: Tensor | None = None,
+        seg_logits: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """Keypoint (B,K,N,3) and centre (B,1,N,3) offsets from the fused features.
+
+        With ``instance_context`` the centred points (B,N,3) and the segmentation logits are
+        needed too (the context pools over the predicted objects).
+        """
+        if self.context is not None:
+            if centred is None or seg_logits is None:
+                raise So3poseError("offsets: instance_context needs centred points and seg_logits")
+            f_equi = torch.cat([f_equi, self.context(f_equi, centred, seg_logits)], dim=1)
+            if self.e2i_offsets is not None:
+                f_inv = self.e2i_offsets(f_equi)
         if self.cfg.strict_kp_head:
             assert f_inv is not None  # validated: strict head implies fusion
             scalars = torch.cat([f_rgb, f_inv], dim=1)
@@ -221,7 +252,8 @@ class PoseNet(nn.Module):
     ) -> Tensor:
         """The equivariant path f of the SO3 loss: points -> offsets (B, K+1, N, 3), RGB fixed."""
         f_equi, f_inv = self.encode_points(centred, normals, knn_idx)
-        kp, ctr = self.offsets(f_rgb, f_equi, f_inv)
+        seg = self.segment(f_rgb, f_equi, f_inv) if self.context is not None else None
+        kp, ctr = self.offsets(f_rgb, f_equi, f_inv, centred, seg)
         return torch.cat([kp, ctr], dim=1)
 
     # -- public API ----------------------------------------------------------------------------
@@ -243,9 +275,10 @@ class PoseNet(nn.Module):
         centred = points - points.mean(dim=1, keepdim=True)
         knn_idx = knn_indices(centred, min(self.cfg.graph_k, centred.shape[1]))
         f_equi, f_inv = self.encode_points(centred, normals, knn_idx)
-        kp, ctr = self.offsets(f_rgb, f_equi, f_inv)
+        seg_logits = self.segment(f_rgb, f_equi, f_inv)
+        kp, ctr = self.offsets(f_rgb, f_equi, f_inv, centred, seg_logits)
         return {
-            "seg_logits": self.segment(f_rgb, f_equi, f_inv),
+            "seg_logits": seg_logits,
             "kp_ofst": kp,
             "ctr_ofst": ctr,
             "rgb_feat": f_rgb,
