@@ -43,10 +43,12 @@ def main() -> None:
         a = float(res["upper"][mode]["all"]["add_s_01d"])
         b = float(res["uniform"][mode]["all"]["add_s_01d"])
         kept = 100.0 * b / a if a > 0 else float("nan")
-        rows.append([v, sc.steps_of(run), a, b, b - a, kept])
+        auc_a = float(res["upper"][mode]["all"]["adds_auc"])
+        auc_b = float(res["uniform"][mode]["all"]["adds_auc"])
+        rows.append([v, sc.steps_of(run), a, b, b - a, kept, auc_a, auc_b])
         doc[v] = res
     header = ["variant", "steps", "ADD(-S)-0.1d upper (in-dist.)", "ADD(-S)-0.1d uniform SO(3)",
-              "drop", "kept %"]  # fmt: skip
+              "drop", "kept %", "ADD-S AUC upper", "ADD-S AUC uniform"]  # fmt: skip
     title = (
         f"Rotation generalisation ({'with' if args.icp else 'without'} ICP), train: upper "
         f"views, {args.minutes:g} min each; test: {args.test_images} images per split"
