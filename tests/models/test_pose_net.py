@@ -78,8 +78,12 @@ def test_seg_logits_not_invariant_without_e2i_or_vn(name):
         assert_invariant(fn, (batch["points"], batch["normals"]), ("vector", "vector"))
 
 
-def test_strict_head_equivariant():
-    model = _model("E+F+S", strict_kp_head=True).double().eval()
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"vn_dilations": (1, 2, 4)}, {"vn_dilations": (1, 2, 4), "instance_context": True}],
+)
+def test_strict_head_equivariant(options):
+    model = _model("E+F+S", strict_kp_head=True, **options).double().eval()
     batch = _batch(dtype=torch.float64)
     fn = _point_fn(model, batch, ["kp_ofst", "ctr_ofst", "seg_logits"])
     err = assert_equivariant(
@@ -91,22 +95,9 @@ def test_strict_head_equivariant():
     assert err <= 1e-6
 
 
-@pytest.mark.parametrize("instance_context", [False, True])
-def test_dilated_graph_model_strictly_equivariant(instance_context):
-    model = _model(
-        "E+F+S", strict_kp_head=True, vn_dilations=(1, 2, 4), instance_context=instance_context
-    )
-    model = model.double().eval()
-    assert model.cfg.graph_k == 64
-    batch = _batch(dtype=torch.float64)
-    fn = _point_fn(model, batch, ["kp_ofst", "ctr_ofst", "seg_logits"])
-    err = assert_equivariant(
-        fn,
-        (batch["points"], batch["normals"]),
-        ("vector", "vector"),
-        out_spec=("vector", "vector", None),
-    )
-    assert err <= 1e-6
+def test_dilations_config():
+    assert model_config("small", vn_dilations=(1, 2, 4)).graph_k == 64
+    assert model_config("small").graph_k == 16
     with pytest.raises(So3poseError, match="vn_dilations"):
         build_model("small", vn_dilations=(1, 2))
 

@@ -142,25 +142,15 @@ def config_from_dict(cfg: dict[str, Any]) -> PoseNetConfig:
 
 
 def _build_point_encoder(cfg: PoseNetConfig) -> nn.Module:
-    channels = tuple(int(c) for c in cfg.vn_channels)
-    dilations = cfg.vn_dilations or None
     if cfg.point_encoder == "vn":
-        from so3pose.nn.vn_encoder import VNPointEncoder
-
-        return VNPointEncoder(
-            k=cfg.k,
-            channels=channels,
-            use_normals=cfg.use_normals,
-            dilations=dilations,
-            global_pool=cfg.vn_global,
-        )
-    from so3pose.nn.baseline import PointEncoderBaseline
-
-    return PointEncoderBaseline(
+        from so3pose.nn.vn_encoder import VNPointEncoder as encoder_cls
+    else:
+        from so3pose.nn.baseline import PointEncoderBaseline as encoder_cls  # type: ignore[assignment]
+    return encoder_cls(
         k=cfg.k,
-        channels=channels,
+        channels=tuple(int(c) for c in cfg.vn_channels),
         use_normals=cfg.use_normals,
-        dilations=dilations,
+        dilations=cfg.vn_dilations or None,
         global_pool=cfg.vn_global,
     )
 
