@@ -56,7 +56,7 @@ if str(BENCH_DIR) not in sys.path:
 SECTIONS = ("latency", "train", "ratios")
 STAGES = (
     ("sampling", "point sampling + normals"),
-    ("rgb", "2D encoder (+ pixel gather)"),
+    ("rgb", "2D encoder (at the sampled pixels)"),
     ("vn", "VN encoder (kNN + stages + E2I)"),
     ("heads", "heads (seg + offsets)"),
     ("voting", "voting (mean shift, 5 objects)"),
