@@ -616,10 +616,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None, metavar="FILE", help="also write the raw figures")
     ap.add_argument(
         "--omp-wait-policy",
-        default="passive",
-        choices=("passive", "active", "inherit"),
-        help="OMP_WAIT_POLICY of the measuring processes (default passive: with 2 threads on "
-        "shared cores, spinning OpenMP workers made torch 10-30x slower)",
+        default="auto",
+        choices=("auto", "passive", "active", "inherit"),
+        help="OMP_WAIT_POLICY of the measuring processes (default auto, as the so3pose CLI: "
+        "active on an idle machine, passive once the load reaches half the cores, where "
+        "spinning OpenMP workers made torch 10-30x slower)",
     )
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -638,7 +639,10 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.omp_wait_policy != "inherit":
         # Read by OpenMP when a process starts: applies to the measuring child processes.
-        os.environ["OMP_WAIT_POLICY"] = args.omp_wait_policy.upper()
+        from so3pose.cli import default_wait_policy
+
+        policy = args.omp_wait_policy.upper()
+        os.environ["OMP_WAIT_POLICY"] = default_wait_policy() if policy == "AUTO" else policy
     common = ["--threads", str(args.threads), "--repeats", str(repeats)]
     common += ["--quick"] if args.quick else []
     load0 = os.getloadavg()[0]

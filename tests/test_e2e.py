@@ -50,3 +50,12 @@ def test_synth_train_evaluate_predict(tmp_path, capsys):
         R = np.array(p["R"])
         assert np.allclose(R @ R.T, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0
     assert (tmp_path / "overlay.png").stat().st_size > 0
+
+
+def test_default_wait_policy_spins_only_on_an_idle_machine():
+    from so3pose.cli import default_wait_policy
+
+    assert default_wait_policy(load=0.2, cores=2) == "ACTIVE"
+    assert default_wait_policy(load=1.0, cores=2) == "PASSIVE"
+    assert default_wait_policy(load=7.9, cores=16) == "ACTIVE"
+    assert default_wait_policy(load=9.0, cores=16) == "PASSIVE"

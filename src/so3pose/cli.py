@@ -10,12 +10,26 @@ import importlib
 import os
 import sys
 
-# Idle OpenMP threads sleep instead of spinning: with a spinning policy torch ran the network
-# 3-30x slower at 2 threads whenever another process held a core (docs/performance.md).
-# Set before any command imports torch; an explicit OMP_WAIT_POLICY of the user wins.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from so3pose.errors import So3poseError
+def default_wait_policy(load: float | None = None, cores: int | None = None) -> str:
+    """OpenMP wait policy for this run: spin (ACTIVE) on an idle machine, sleep when it is busy.
+
+    Spinning workers made the ``small`` network 1.5x faster on idle cores (75 vs 113 ms at 2
+    threads) but 3-30x slower whenever another process held a core (docs/performance.md), so
+    PASSIVE is chosen once the 1-minute load average reaches half the cores.
+    """
+    try:
+        load = os.getloadavg()[0] if load is None else load
+    except OSError:
+        return "PASSIVE"
+    cores = cores or os.cpu_count() or 1
+    return "ACTIVE" if load < 0.5 * cores else "PASSIVE"
+
+
+# Set before any command imports torch; an explicit OMP_WAIT_POLICY of the user wins.
+os.environ.setdefault("OMP_WAIT_POLICY", default_wait_policy())
+
+from so3pose.errors import So3poseError  # noqa: E402  (after the OpenMP setting)
 
 COMMANDS = ("demo", "synth", "train", "predict", "evaluate", "score", "export", "bench")
 

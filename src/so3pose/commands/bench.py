@@ -25,9 +25,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", default=None, metavar="FILE", help="also write the raw figures")
     parser.add_argument(
         "--omp-wait-policy",
-        default="passive",
-        choices=("passive", "active", "inherit"),
-        help="OMP_WAIT_POLICY of the measuring processes (default passive)",
+        default="auto",
+        choices=("auto", "passive", "active", "inherit"),
+        help="OMP_WAIT_POLICY of the measuring processes (default auto: active on an idle "
+        "machine, passive on a busy one)",
     )
 
 
