@@ -172,7 +172,7 @@ class RGBEncoder(nn.Module):
 
         The last upsampling block (3x3 conv, batch norm, ReLU) and the 1x1 head are evaluated at
         the N requested pixels from their 3x3 input patches instead of at all H*W pixels: the
-        same values (eval mode) for about a third fewer FLOPs of the ``small`` encoder. In
+        same values (eval mode); the ``small`` encoder runs 1.4x faster (benchmarks/run.py pair). In
         training mode (batch statistics over all pixels) and for image sizes that are not a
         multiple of 8 it falls back to the full map.
 
