@@ -93,43 +93,19 @@ def gather_neighbors_rows(x: Tensor, idx: Tensor) -> Tensor:
     return out.reshape(b, m * kk, -1).transpose(1, 2).reshape(b, *mid, m, kk)
 
 
-def _e2i_invariant_coordinates(self: Any, f_equi: Tensor) -> Tensor:
-    """``E2ILayer.invariant_coordinates`` with the contraction as a broadcast product + sum.
-
-    The einsum ``bcdn,bjdn->bcjn`` contracts only the 3 vector components per point and
-    exports as a batch of N tiny matrix products; the broadcast form gives the same values.
-    """
-    from so3pose.nn.e2i import gram_schmidt_frame
-
-    t = self.frame(f_equi)  # (B, 3, 3, N)
-    if self.orthonormalize:
-        t = gram_schmidt_frame(t)
-    inv = (f_equi.unsqueeze(2) * t.unsqueeze(1)).sum(3)  # (B, C, 3, N)
-    return inv.reshape(f_equi.shape[0], 3 * self.c_in, f_equi.shape[-1])
-
-
 def exportable_copy(model: nn.Module) -> nn.Module:
     """A deep copy of ``model`` (eval mode) prepared for tracing, computing the same function.
 
     - adaptive average pools -> :class:`MatrixAdaptiveAvgPool2d` (ONNX lacks them);
     - the eval-mode point chunking of the edge convolutions is turned off: a traced Python loop
-      over chunks would fix N, and N is a dynamic axis of the export;
-    - the E2I contraction uses :func:`_e2i_invariant_coordinates` (cheaper in ONNX Runtime).
+      over chunks would fix N, and N is a dynamic axis of the export.
 
     The neighbour gather is swapped while tracing (:func:`export_onnx`).
     """
-    import types
-
-    from so3pose.nn.e2i import E2ILayer
-
     model = copy.deepcopy(model).eval()
     for parent in list(model.modules()):
         if hasattr(parent, "point_chunk"):
             setattr(parent, "point_chunk", 1 << 62)  # noqa: B010
-        if isinstance(parent, E2ILayer):
-            parent.invariant_coordinates = types.MethodType(  # type: ignore[method-assign]
-                _e2i_invariant_coordinates, parent
-            )
         for name, child in list(parent.named_children()):
             if isinstance(child, nn.AdaptiveAvgPool2d):
                 setattr(parent, name, MatrixAdaptiveAvgPool2d(child.output_size))
