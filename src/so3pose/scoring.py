@@ -256,9 +256,10 @@ def score_estimates(
 
     The report of :func:`score_estimates_with_errors` (same arguments), without the errors.
     """
-    return score_estimates_with_errors(dataset_dir, split, estimates, targets_path, symmetric_ids)[
-        0
-    ]
+    report, _ = score_estimates_with_errors(
+        dataset_dir, split, estimates, targets_path, symmetric_ids
+    )
+    return report
 
 
 def score_estimates_with_errors(

@@ -32,6 +32,7 @@ from so3pose.nn.e2i import E2ILayer
 from so3pose.nn.heads import EquivariantOffsetHead, OffsetHead, SegHead
 from so3pose.nn.instance_context import InstanceContext
 from so3pose.nn.knn import knn_indices
+from so3pose.nn.vn_encoder import check_dilations, check_global_pool
 
 POINT_ENCODERS = ("vn", "baseline")
 
@@ -114,13 +115,8 @@ class PoseNetConfig:
             )
         if self.strict_kp_head and not self.fusion:
             raise So3poseError("strict_kp_head=True needs fusion=True (invariant weights)")
-        if self.vn_dilations and (
-            len(self.vn_dilations) != len(self.vn_channels) or min(self.vn_dilations) < 1
-        ):
-            raise So3poseError(
-                f"vn_dilations must be one integer >= 1 per stage of vn_channels "
-                f"{tuple(self.vn_channels)}, got {tuple(self.vn_dilations)}"
-            )
+        check_dilations(self.vn_dilations or None, len(self.vn_channels), "vn_dilations")
+        check_global_pool(self.vn_global, 1, "vn_global")
         for key in ("n_objects", "n_keypoints", "rgb_channels", "k", "inv_channels", "head_hidden"):
             if int(getattr(self, key)) < 1:
                 raise So3poseError(f"{key} must be >= 1, got {getattr(self, key)}")

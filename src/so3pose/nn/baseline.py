@@ -19,7 +19,7 @@ from torch import Tensor, nn
 
 from so3pose.errors import So3poseError
 from so3pose.nn.knn import dilated, gather_neighbors, knn_indices
-from so3pose.nn.vn_encoder import check_dilations, check_points
+from so3pose.nn.vn_encoder import check_dilations, check_global_pool, check_points
 
 __all__ = ["EdgeConv", "PointEncoderBaseline"]
 
@@ -93,8 +93,7 @@ class PointEncoderBaseline(nn.Module):
         self.k, self.channels = k, tuple(channels)
         self.dilations = check_dilations(dilations, len(self.channels), "PointEncoderBaseline")
         self.graph_k = k * max(self.dilations)
-        if global_pool not in ("scene", "region") or region_step < 1:
-            raise So3poseError(f"PointEncoderBaseline: bad global_pool {global_pool!r}")
+        check_global_pool(global_pool, region_step, "PointEncoderBaseline")
         self.global_pool, self.region_step = global_pool, region_step
         self.use_normals, self.global_feature = use_normals, global_feature
         self.input_scale, self.chunk_size = input_scale, chunk_size

@@ -26,7 +26,13 @@ from so3pose.nn.vn_layers import (
     vn_bn_leaky_relu,
 )
 
-__all__ = ["VNEdgeConv", "VNPointEncoder", "check_dilations", "check_points"]
+__all__ = [
+    "VNEdgeConv",
+    "VNPointEncoder",
+    "check_dilations",
+    "check_global_pool",
+    "check_points",
+]
 
 
 def check_points(x: Tensor, name: str, b: int | None = None, n: int | None = None) -> None:
@@ -45,6 +51,15 @@ def check_dilations(dilations: tuple[int, ...] | None, n_stages: int, name: str)
     if len(out) != n_stages or min(out) < 1:
         raise So3poseError(f"{name}: dilations must be {n_stages} integers >= 1, got {dilations}")
     return out
+
+
+def check_global_pool(global_pool: str, region_step: int, name: str) -> None:
+    """Raise :class:`So3poseError` unless ``global_pool`` is scene/region and the step >= 1."""
+    if global_pool not in ("scene", "region") or region_step < 1:
+        raise So3poseError(
+            f"{name}: global_pool must be 'scene' or 'region' and region_step >= 1, "
+            f"got {global_pool!r}, {region_step}"
+        )
 
 
 class VNEdgeConv(nn.Module):
@@ -182,11 +197,7 @@ class VNPointEncoder(nn.Module):
         super().__init__()
         if k < 1 or not channels or min(channels) < 1:
             raise So3poseError(f"VNPointEncoder: bad k={k} or channels={channels}")
-        if global_pool not in ("scene", "region") or region_step < 1:
-            raise So3poseError(
-                f"VNPointEncoder: global_pool must be 'scene' or 'region' and region_step >= 1, "
-                f"got {global_pool!r}, {region_step}"
-            )
+        check_global_pool(global_pool, region_step, "VNPointEncoder")
         self.global_pool, self.region_step = global_pool, region_step
         self.k, self.channels = k, tuple(channels)
         self.dilations = check_dilations(dilations, len(self.channels), "VNPointEncoder")
