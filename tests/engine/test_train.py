@@ -55,6 +55,15 @@ def test_resume_with_another_model_config_is_one_line_error(trained_run, tiny_da
     assert cfg["model_config"]["head_hidden"] == 16 and cfg["train"]["steps"] == 2
 
 
+@pytest.mark.parametrize("option", ["k=0", "vn_dilations=[1,2]", 'vn_global="object"'])
+def test_bad_model_option_is_one_line_and_writes_nothing(tiny_dataset, tmp_path, capsys, option):
+    out = tmp_path / "run"
+    assert main(train_argv(tiny_dataset, out, "--steps", "1", "--model-arg", option)) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and option.split("=")[0] in err
+    assert not out.exists() or not any(out.iterdir())
+
+
 def test_resume_without_checkpoint(tiny_dataset, tmp_path, capsys):
     assert main(train_argv(tiny_dataset, tmp_path / "new", "--steps", "1", "--resume")) == 2
     assert "no checkpoint" in capsys.readouterr().err

@@ -80,12 +80,16 @@ class Trainer:
         cfg = dataclasses.replace(cfg, n_points=cfg.resolved_n_points)  # saved resolved
         self.cfg, self.info = cfg, info
         self.paths = RunPaths(Path(cfg.out))
+        from so3pose.models import build_model, model_config
+
+        overrides = {"n_keypoints": cfg.n_keypoints, **cfg.model_overrides}
+        try:  # bad model options fail before anything is written into the run folder
+            model_config(cfg.model, **overrides)
+        except (TypeError, ValueError) as e:
+            raise So3poseError(f"--model {cfg.model} with overrides {overrides}: {e}") from None
         self.run_info = prepare_run(cfg, resume, info)
         torch.manual_seed(cfg.seed)
-        from so3pose.models import build_model
-
-        overrides = {"n_objects": len(self.run_info.obj_ids), "n_keypoints": cfg.n_keypoints}
-        overrides.update(cfg.model_overrides)
+        overrides = {"n_objects": len(self.run_info.obj_ids), **overrides}
         try:
             self.model = build_model(cfg.model, **overrides).to(info.device)
         except (TypeError, ValueError) as e:
