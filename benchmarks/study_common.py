@@ -68,7 +68,7 @@ def train_and_evaluate(
     modes = ("no_icp", "icp") if icp else ("no_icp",)
     out = {}
     for name, (ds, split) in tests.items():
-        out[name] = demo.evaluate_both(
+        out[name] = demo.evaluate_modes(
             run_dir, ds, eval_root / name, device=device, n_overlays=2, split=split, modes=modes
         )
     return out

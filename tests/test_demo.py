@@ -49,19 +49,19 @@ def test_demo_with_checkpoint_prints_table_and_reuses_renders(tiny_run, tmp_path
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert "rendered 2 test images" in text
-    assert "without ICP" in text and "with ICP" in text
+    assert "network + ICP" in text and "network + search" in text
     rows = _table_rows(text)
-    assert set(rows) == {"Mean", "All"} and len(rows["All"]) == 7  # n + 2 x 3 numbers
+    assert set(rows) == {"Mean", "All"} and len(rows["All"]) == 10  # n + 3 modes x 3 numbers
     assert all(0.0 <= v <= 100.0 for v in rows["All"][1:])
     ev = out / "eval" / "checkpoint"
-    for mode in ("no_icp", "icp"):
+    for shift, mode in enumerate(demo.MODES):
         report = json.loads((ev / mode / "report.json").read_text())
         assert set(report) == {"per_object", "mean", "all", "bop19"}
         assert (ev / mode / "accuracy.png").is_file()
         assert (ev / mode / "so3pose_data-test.csv").is_file()
         # the printed table holds the report's numbers
         for key, col in (("adds_auc", 0), ("add_s_auc", 1), ("add_s_01d", 2)):
-            printed = rows["All"][1 + col + (3 if mode == "icp" else 0)]
+            printed = rows["All"][1 + col + 3 * shift]
             assert printed == pytest.approx(report["all"][key], abs=0.006)
     assert list((ev / "no_icp" / "overlays").glob("*.png"))
     assert (out / "data" / "test" / demo.MARKER).is_file()
@@ -117,9 +117,14 @@ def test_format_demo_table_places_numbers():
         r = {"n": 3, "adds_auc": base, "add_s_auc": base + 1, "add_s_01d": base + 2}
         return {"per_object": {"1": r, "4": r}, "mean": r, "all": r}
 
-    text = demo.format_demo_table({"no_icp": rep(10.0), "icp": rep(50.0)}, [1], {1: "bottle"})
+    reports = {"search": rep(70.0), "no_icp": rep(10.0), "icp": rep(50.0)}
+    text = demo.format_demo_table(reports, [1], {1: "bottle"})
     lines = text.splitlines()
     row = next(line for line in lines if line.startswith("01 bottle*"))
+    assert [float(x) for x in row.split()[2:]] == [3, 10, 11, 12, 50, 51, 52, 70, 71, 72]
+    assert lines[0].split() == ["network", "network", "+", "ICP", "network", "+", "search"]
+    two = demo.format_demo_table({"no_icp": rep(10.0), "icp": rep(50.0)}, [1], {1: "bottle"})
+    row = next(line for line in two.splitlines() if line.startswith("01 bottle*"))
     assert [float(x) for x in row.split()[2:]] == [3, 10, 11, 12, 50, 51, 52]
     assert any(line.startswith("04") and "*" not in line for line in lines)
 

@@ -52,6 +52,12 @@ def test_from_checkpoint_file_and_folder_predict(tmp_path):
     for obj_id, R, t, score in poses:
         assert obj_id in OBJ_IDS and is_rotation_matrix(R, atol=1e-6)
         assert t.shape == (3,) and 0.0 <= score <= 1.0
+    searched = est.predict(rgb, depth, K, search=True)  # model-based search after the network
+    assert [p[0] for p in searched] == [p[0] for p in poses]
+    for _, R, _, _ in searched:
+        assert is_rotation_matrix(R, atol=1e-6)
+    assert "depth" in est.frame_batch(rgb, depth, K, with_depth=True)
+    assert "depth" not in est.frame_batch(rgb, depth, K)
     again = so3pose.Estimator.from_checkpoint(run / "checkpoints" / "last.pt", device="cpu")
     poses2 = again.predict(rgb, depth, K)  # deterministic for the same seed
     assert [p[0] for p in poses] == [p[0] for p in poses2]

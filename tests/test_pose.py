@@ -8,6 +8,7 @@ from so3pose.errors import So3poseError
 from so3pose.geometry import geodesic_angle, random_rotmat
 from so3pose.pose import (
     PoseHypothesis,
+    dense_labels,
     keypoint_models,
     labels_from_logits,
     oracle_outputs,
@@ -306,3 +307,50 @@ def test_oracle_scores_perfectly_on_a_rendered_split_with_occlusion(tmp_path):
     assert sum(r["n"] for r in report["per_object"].values()) >= 25
     assert report["all"]["add_s_01d"] >= 99.9
     assert report["bop19"]["AR_MSSD"] > 0.999
+
+
+def test_dense_labels_match_brute_force():
+    rng = np.random.default_rng(0)
+    K = np.array([[50.0, 0, 16], [0, 50.0, 12], [0, 0, 1]])
+    depth = rng.uniform(0.5, 0.6, (24, 32))
+    depth[rng.random(depth.shape) < 0.2] = 0.0
+    from so3pose.geometry.camera import backproject_depth
+
+    dense_ref, _ = backproject_depth(depth, K)
+    pts = dense_ref[rng.choice(len(dense_ref), 40, replace=False)] + rng.normal(0, 0.005, (40, 3))
+    labels = rng.integers(0, 3, 40)
+    dense, lab = dense_labels(pts, labels, depth, K)
+    np.testing.assert_allclose(dense, dense_ref)
+    d = np.linalg.norm(dense[:, None] - pts[None], axis=-1)
+    want = np.where(d.min(1) <= 0.015, labels[d.argmin(1)], 0)
+    np.testing.assert_array_equal(lab, want)
+
+
+def test_search_fixes_wrong_rotations_that_icp_keeps():
+    rng = np.random.default_rng(3)
+    scene = make_scene(rng, n_per=400, n_bg=0)
+    # Votes of a network that got every centre right and every rotation wrong by 120 degrees.
+    from so3pose.geometry import rotvec_to_rotmat
+
+    wrong = rotvec_to_rotmat(np.deg2rad(120) * np.array([0.0, 0.6, 0.8]))
+    pts = scene["points"]
+    for c, obj_id in scene["cls_to_obj"].items():
+        R, t = scene["gt"][obj_id]
+        sel = scene["labels"] == c
+        kp_cam = scene["kp_model"][c] @ (R @ wrong).T + t
+        scene["kp_ofst"][:, sel] = pts[None, sel] - kp_cam[:N_KP, None]
+
+    def adds(hyps):  # symmetry-blind error: mean distance to the nearest posed model point
+        from scipy.spatial import cKDTree
+
+        worst = 0.0
+        for h in hyps:
+            m = scene["model_pts"][h.obj_id]
+            R, t = scene["gt"][h.obj_id]
+            d, _ = cKDTree(m @ h.R.T + h.t).query(m @ R.T + t)
+            worst = max(worst, float(d.mean()))
+        return worst
+
+    kw = dict(model_points=scene["model_pts"], icp_max_corr_dist=0.03)
+    plain, searched = adds(run(scene, icp=True, **kw)), adds(run(scene, search=True, **kw))
+    assert searched < 0.004 and searched < plain / 2  # measured: 0.0063 -> 0.0026

@@ -138,6 +138,8 @@ class EvalConfig:
     targets: str | None = None
     """BOP targets json; ``None``: ``test_targets_bop19.json`` of the dataset when present."""
     icp: bool = False
+    search: bool = False
+    """Model-based multi-start ICP after the network (``so3pose.geometry.pose_search``)."""
     oracle: bool = False
     """Feed ground-truth labels and offsets through voting and fitting (no network)."""
     device: str = "auto"
@@ -164,6 +166,8 @@ class PredictConfig:
     depth_scale: float = 1.0
     """Millimetres per raw depth unit, as BOP's ``depth_scale`` (metres = raw * S / 1000)."""
     icp: bool = False
+    search: bool = False
+    """Model-based multi-start ICP after the network (``so3pose.geometry.pose_search``)."""
     overlay: str | None = None
     device: str = "auto"
     backend: str = "torch"

@@ -110,14 +110,17 @@ class Estimator:
             symmetric_ids=ckpt.get("symmetric_ids", []),
         )
 
-    def frame_batch(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray) -> dict[str, Any]:
+    def frame_batch(
+        self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, with_depth: bool = False
+    ) -> dict[str, Any]:
         """The network input (Batch dict, B = 1) of one frame, prepared exactly as in training.
 
         Args:
             rgb: (H, W, 3) uint8; depth: (H, W) metres (0 = missing); K: (3, 3).
+            with_depth: add the depth image and its K (``depth``, ``K_depth``) for the search.
         """
         from so3pose.data.bop_images import Frame
-        from so3pose.data.dataset import collate, make_sample
+        from so3pose.data.dataset import collate, depth_entries, make_sample
 
         depth = np.asarray(depth, np.float32)
         if self.depth_fill:
@@ -128,14 +131,24 @@ class Estimator:
         rng = np.random.default_rng(self.seed)
         sample = make_sample(frame, self.obj_ids, self.keypoints_dict, self.n_points, rng,
                              self.image_scale)  # fmt: skip
+        if with_depth:
+            sample.update(depth_entries(depth, np.asarray(K, np.float64)))
         batch = collate([sample])
         return {k: v.to(self.device) if torch.is_tensor(v) else v for k, v in batch.items()}
 
     @torch.no_grad()
     def poses_for_batch(
-        self, batch: Mapping[str, Any], icp: bool = False, oracle: bool = False
+        self,
+        batch: Mapping[str, Any],
+        icp: bool = False,
+        oracle: bool = False,
+        search: bool = False,
     ) -> list[list[tuple[int, np.ndarray, np.ndarray, float]]]:
-        """Poses of every sample of a Batch dict (network, or ``oracle``: GT targets)."""
+        """Poses of every sample of a Batch dict (network, or ``oracle``: GT targets).
+
+        ``search``: model-based multi-start ICP after the network (:mod:`so3pose.pose`, step 5;
+        uses the batch's ``depth`` and ``K_depth`` when present).
+        """
         from so3pose.pose import poses_for_batch
 
         outputs = None
@@ -149,10 +162,16 @@ class Estimator:
             oracle=oracle,
             icp=icp,
             model_points=self.model_points,
+            search=search,
         )
 
     def predict(
-        self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, icp: bool = False
+        self,
+        rgb: np.ndarray,
+        depth: np.ndarray,
+        K: np.ndarray,
+        icp: bool = False,
+        search: bool = False,
     ) -> list[tuple[int, np.ndarray, np.ndarray, float]]:
         """Poses of the known objects in one RGB-D frame.
 
@@ -161,6 +180,8 @@ class Estimator:
             depth: (H, W) float depth in metres, 0 = missing.
             K: (3, 3) intrinsics (pixel (u, v) covers [u, u+1) x [v, v+1)).
             icp: refine each pose by ICP against its segmented points.
+            search: refine each pose by the model-based multi-start ICP on the depth image
+                (``so3pose.geometry.pose_search``; not the network alone: report it as such).
 
         Returns:
             list of ``(obj_id, R (3, 3), t (3,) metres, score)``, ``x_cam = R @ x_obj + t``,
@@ -172,5 +193,5 @@ class Estimator:
         from so3pose.engine.predict import check_frame
 
         check_frame(rgb, depth, K)
-        batch = self.frame_batch(rgb, depth, K)
-        return [tuple(p) for p in self.poses_for_batch(batch, icp=icp)[0]]  # type: ignore[misc]
+        batch = self.frame_batch(rgb, depth, K, with_depth=search)
+        return [tuple(p) for p in self.poses_for_batch(batch, icp=icp, search=search)[0]]  # type: ignore[misc]

@@ -9,7 +9,12 @@ Pipeline of one frame (DESIGN §3, "Pose from votes"), for each class ``c`` pres
 2. keypoint votes ``p - kp_ofst[k]`` of the inliers -> one main mode per keypoint;
 3. ``R, t = fit_rigid(model keypoints, voted keypoints)`` over the K + 1 points (K keypoints,
    centre last), least squares (SVD, reflection-corrected), in float64;
-4. optionally ICP of model points against all the points segmented as ``c``.
+4. optionally ICP of model points against all the points segmented as ``c``;
+5. optionally (``search=True``) the model-based multi-start ICP of
+   :func:`so3pose.geometry.pose_search.search_pose` around the pose of step 3, on the depth
+   pixels near the points segmented as ``c`` (each valid depth pixel takes the label of the
+   nearest sampled point within ``DENSE_LABEL_DIST``), then ICP on them. It does not use the
+   network beyond steps 1-3, so results must name it (``--search``).
 
 All classes and keypoints of a frame are voted in two batched mean-shift calls (centres, then
 all keypoints of all classes); everything stays on the device of ``points`` until the final 3x3
@@ -40,6 +45,49 @@ DEFAULT_MIN_POINTS = 3
 estimate always counts as a failure, while a pose from a few points may still be right (each
 point votes for all K + 1 keypoints) and its score is low when its votes disagree; stray labels of
 absent objects give extra low-score estimates, which the ADD and BOP protocols ignore."""
+
+
+DENSE_LABEL_DIST = 0.015
+"""A depth pixel takes the label of the nearest sampled point if it is this close (m)."""
+SEARCH_OBSERVED = 150
+"""Observed points per object given to the pose search (evenly subsampled)."""
+SEARCH_MODEL = 500
+"""Model points per object used by the search's coarse stage and score (evenly subsampled)."""
+
+
+def dense_labels(
+    points: np.ndarray, labels: np.ndarray, depth: np.ndarray, K: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Labels of every valid depth pixel from the nearest labelled sampled point.
+
+    Args:
+        points: (N, 3) sampled points, camera frame, metres; labels: (N,) their classes.
+        depth: (H, W) depth, metres (0 = missing); K: (3, 3) its intrinsics.
+
+    Returns:
+        ``(dense_points (M, 3), dense_labels (M,))``: the back-projected valid pixels and the
+        class of the nearest sampled point within :data:`DENSE_LABEL_DIST` (0 otherwise).
+    """
+    from scipy.spatial import cKDTree
+
+    from so3pose.geometry.camera import backproject_pixels
+
+    pix = np.flatnonzero(np.isfinite(depth) & (depth > 0))
+    dense = backproject_pixels(depth, K, pix)
+    ok_pts = np.isfinite(points).all(1)
+    lab = np.zeros(len(dense), dtype=np.int64)
+    if ok_pts.any() and len(dense):
+        d, j = cKDTree(points[ok_pts]).query(dense, k=1, distance_upper_bound=DENSE_LABEL_DIST)
+        hit = np.isfinite(d)
+        lab[hit] = labels[ok_pts][j[hit]]
+    return dense, lab
+
+
+def _even_subset(x: np.ndarray, n: int) -> np.ndarray:
+    """At most ``n`` rows of ``x``, evenly strided (deterministic)."""
+    if len(x) <= n:
+        return x
+    return x[np.linspace(0, len(x) - 1, n).round().astype(np.int64)]
 
 
 class PoseHypothesis(NamedTuple):
@@ -157,6 +205,9 @@ def poses_from_outputs(
     tol: float = 1e-5,
     icp_max_iters: int = 30,
     icp_max_corr_dist: float = 0.02,
+    search: bool = False,
+    depth: Any = None,
+    K_depth: Any = None,
 ) -> list[PoseHypothesis]:
     """Object poses of one frame from per-point labels and offsets.
 
@@ -177,6 +228,9 @@ def poses_from_outputs(
         inlier_radius: radius of the centre-vote inliers, metres (default: the bandwidth).
         tol: mean-shift convergence threshold, metres.
         icp_max_iters, icp_max_corr_dist: ICP settings (metres).
+        search: refine by the model-based pose search (step 5), then ICP; needs
+            ``model_points``. With ``depth`` (H, W) metres and its ``K_depth`` (3, 3) the search
+            runs on the labelled depth pixels and scores free space; without, on the points.
 
     Returns:
         One :class:`PoseHypothesis` per posed class, in increasing class order. The voting runs
@@ -255,11 +309,34 @@ def poses_from_outputs(
     score = mean_prob * n_in.to(torch.float64) / n_pts
 
     R_np, t_np, score_np = R.cpu().numpy(), t.cpu().numpy(), score.cpu().numpy()
+    dense = dmap = Kd = None
+    if search and depth is not None and K_depth is not None:
+        dmap = np.asarray(_as_tensor(depth, "depth").detach().cpu().double().numpy())
+        Kd = np.asarray(_as_tensor(K_depth, "K_depth").detach().cpu().double().numpy())
+        dense = dense_labels(pts.detach().cpu().double().numpy(), lab.cpu().numpy(), dmap, Kd)
     out = []
     for i, c in enumerate(sel):
         obj_id = int(cls_to_obj[c])
         R_i, t_i = R_np[i], t_np[i]
-        if icp and model_points is not None and obj_id in model_points:
+        if search and model_points is not None and obj_id in model_points:
+            from so3pose.geometry.pose_search import search_pose
+
+            if dense is not None:
+                obs = dense[0][dense[1] == c]
+            else:
+                obs = pts[idx[i][mask[i]]].detach().cpu().double().numpy()
+            obs = obs[np.isfinite(obs).all(axis=1)]
+            mpts = np.asarray(model_points[obj_id], dtype=np.float64)
+            R_i, t_i, _ = search_pose(
+                _even_subset(mpts, SEARCH_MODEL), _even_subset(obs, SEARCH_OBSERVED), R_i, t_i,
+                dmap, Kd, max_corr_dist=icp_max_corr_dist,
+            )  # fmt: skip
+            R_i, t_i, _ = icp_refine(
+                mpts, _even_subset(obs, 2 * SEARCH_OBSERVED), R_i, t_i,
+                max_iters=icp_max_iters, max_corr_dist=icp_max_corr_dist,
+                direction="observed_to_model",
+            )  # fmt: skip
+        elif icp and model_points is not None and obj_id in model_points:
             obs = pts[idx[i][mask[i]]].detach().cpu().numpy().astype(np.float64)
             obs = obs[np.isfinite(obs).all(axis=1)]
             R_i, t_i, _ = icp_refine(
@@ -352,6 +429,8 @@ def poses_for_batch(
             if outputs is None:
                 raise So3poseError("poses_for_batch: network outputs are required unless oracle")
             args = network_outputs(batch["points"][b], batch_item(dict(outputs), b))
+        if kwargs.get("search") and "depth" in batch and "K_depth" in batch:
+            args["depth"], args["K_depth"] = batch["depth"][b], batch["K_depth"][b]
         result.append(
             poses_from_outputs(kp_model=kp_model, cls_to_obj=cls_to_obj, **args, **kwargs)
         )

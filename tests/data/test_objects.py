@@ -8,9 +8,11 @@ from scipy.spatial.distance import pdist
 
 from so3pose.data import bop
 from so3pose.data.objects import (
+    SCORING_MAX_EDGE,
     _ear_clip,
     demo_objects,
     demo_symmetries,
+    dense_vertices_mesh,
     extrude_polygon,
     mesh_diameter,
     write_demo_models,
@@ -87,9 +89,10 @@ def test_write_demo_models_round_trip(tmp_path, objects):
     for obj_id, m in objects.items():
         info = infos[obj_id]
         model = bop.load_model(tmp_path / "models", obj_id)
-        assert np.abs(model.vertices - m.vertices).max() < 1e-6  # float32 PLY in mm
-        assert np.array_equal(model.faces, m.faces)
-        assert np.array_equal(model.vertex_colors, np.asarray(m.visual.vertex_colors)[:, :3])
+        dense = dense_vertices_mesh(m)
+        assert np.abs(model.vertices - dense.vertices).max() < 1e-6  # float32 PLY in mm
+        assert np.array_equal(model.faces, dense.faces)
+        assert np.array_equal(model.vertex_colors, np.asarray(dense.visual.vertex_colors)[:, :3])
         assert np.isclose(info.diameter, pdist(m.vertices).max(), atol=1e-6)
         assert np.allclose(info.min_xyz, m.bounds[0], atol=1e-9)
         assert np.allclose(info.size, m.extents, atol=1e-9)
@@ -97,3 +100,28 @@ def test_write_demo_models_round_trip(tmp_path, objects):
         assert len(info.symmetries_discrete) == len(disc)
         assert len(info.symmetries_continuous) == len(cont)
         assert info.is_symmetric == bool(disc or cont)
+
+
+def test_dense_vertices_mesh_keeps_surface_and_colours(objects):
+    for m in objects.values():
+        d = dense_vertices_mesh(m)
+        assert d.edges_unique_length.max() <= SCORING_MAX_EDGE + 1e-12
+        assert np.isclose(d.area, m.area, rtol=1e-9)
+        assert np.allclose(d.bounds, m.bounds)
+        # every original vertex is kept with its colour
+        dist, j = cKDTree(d.vertices).query(m.vertices)
+        assert dist.max() < 1e-12
+        assert np.array_equal(d.visual.vertex_colors[j], m.visual.vertex_colors)
+        # new vertices lie on the surface
+        probe = d.vertices[:: max(1, len(d.vertices) // 20)]
+        tri = np.repeat(m.triangles[None], len(probe), 0).reshape(-1, 3, 3)
+        near = trimesh.triangles.closest_point(tri, np.repeat(probe, len(m.faces), 0))
+        gap = np.linalg.norm(near - np.repeat(probe, len(m.faces), 0), axis=1)
+        assert gap.reshape(len(probe), -1).min(1).max() < 1e-9
+    # colours are interpolated within the original faces: an edge midpoint gets the mean
+    tri = trimesh.Trimesh([[0, 0, 0], [0.02, 0, 0], [0, 0.001, 0]], [[0, 1, 2]], process=False)
+    tri.visual.vertex_colors = [[0, 0, 0, 255], [200, 100, 50, 255], [0, 0, 0, 255]]
+    d = dense_vertices_mesh(tri, max_edge=0.011)
+    mid = np.flatnonzero(np.all(np.isclose(d.vertices, [0.01, 0, 0]), axis=1))
+    assert len(mid) == 1
+    assert np.array_equal(d.visual.vertex_colors[mid[0]], [100, 50, 25, 255])

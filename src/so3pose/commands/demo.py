@@ -131,21 +131,19 @@ def run(args: argparse.Namespace) -> int:
           "objects each, with occlusion and sensor noise)")  # fmt: skip
     model, name = _model_to_evaluate(args, data_dir, out)
     eval_dir = out / "eval" / name
-    print(f"evaluating {model} on the test split, without and with ICP")
-    reports = demo.evaluate_both(model, data_dir, eval_dir, args.device, args.overlays)
+    print(f"evaluating {model} on the test split: network, + ICP, + model-based search")
+    reports = demo.evaluate_modes(model, data_dir, eval_dir, args.device, args.overlays)
     sym = scoring.symmetric_ids_of(data_dir)
     print()
     print(demo.format_demo_table(reports, sym, DEMO_NAMES))
     print()
     csv_name = f"so3pose_{data_dir.resolve().name}-test.csv"
-    print(f"results CSV (BOP):  {eval_dir / 'no_icp' / csv_name}  and  "
-          f"{eval_dir / 'icp' / csv_name}")  # fmt: skip
-    print(f"accuracy plots:     {eval_dir / 'no_icp' / 'accuracy.png'}  and  "
-          f"{eval_dir / 'icp' / 'accuracy.png'}")  # fmt: skip
+    print(f"results CSV (BOP):  {eval_dir}/{{no_icp,icp,search}}/{csv_name}")
+    print(f"accuracy plots:     {eval_dir}/{{no_icp,icp,search}}/accuracy.png")
     if args.overlays:
         print(f"overlays:           {eval_dir / 'no_icp' / 'overlays'}/ "
               "(ground truth left, estimate right)")  # fmt: skip
-    print(f"score reports:      {eval_dir}/{{no_icp,icp}}/report.json "
+    print(f"score reports:      {eval_dir}/{{no_icp,icp,search}}/report.json "
           f"(BOP19 MSSD/MSPD recalls too)")  # fmt: skip
     print(f"demo finished in {time.perf_counter() - t0:.0f} s")
     return 0

@@ -21,6 +21,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--icp", action="store_true", help="refine poses with ICP")
     parser.add_argument(
+        "--search",
+        action="store_true",
+        help="model-based pose search after the network: ICP from 64 rotations about the "
+        "estimated centre, scored on the depth image (so3pose.geometry.pose_search)",
+    )
+    parser.add_argument(
         "--oracle",
         action="store_true",
         help="vote with ground-truth labels and offsets (checks all but the network)",
@@ -52,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
         split=args.split,
         targets=args.targets,
         icp=args.icp,
+        search=args.search,
         oracle=args.oracle,
         device=args.device,
         backend=args.backend,

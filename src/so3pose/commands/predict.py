@@ -28,6 +28,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "raw*S/1000 (1 for mm PNGs, 0.1 for YCB-Video, 1000 for .npy in metres)",
     )
     parser.add_argument("--icp", action="store_true", help="refine poses with ICP")
+    parser.add_argument(
+        "--search",
+        action="store_true",
+        help="model-based pose search after the network: ICP from 64 rotations about the "
+        "estimated centre, scored on the depth image (so3pose.geometry.pose_search)",
+    )
     parser.add_argument("--out", required=True, metavar="poses.json")
     parser.add_argument(
         "--overlay", default=None, metavar="out.png", help="also write an overlay image"
@@ -47,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
         out=args.out,
         depth_scale=args.depth_scale,
         icp=args.icp,
+        search=args.search,
         overlay=args.overlay,
         device=args.device,
         backend=args.backend,

@@ -84,6 +84,14 @@ def make_sample(
     }
 
 
+def depth_entries(depth: np.ndarray, K: np.ndarray) -> dict[str, torch.Tensor]:
+    """``depth (H, W)`` float32 metres and ``K_depth (3, 3)`` float64 entries of a sample."""
+    return {
+        "depth": torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32)),
+        "K_depth": torch.from_numpy(np.asarray(K, dtype=np.float64).copy()),
+    }
+
+
 class PoseDataset(Dataset):
     """Training samples over one or more BOP splits.
 
@@ -102,6 +110,8 @@ class PoseDataset(Dataset):
         depth_fill: fill depth holes first (``so3pose.data.depth_fill.fill_depth``); one bool
             or one per split.
         min_points: frames with fewer valid depth pixels are skipped.
+        with_depth: also return the depth image (``depth (H, W)`` metres and ``K_depth``),
+            which the model-based pose search needs (``so3pose.pose``, ``search=True``).
 
     Raises:
         So3poseError: an id of ``obj_ids`` without keypoints, or keypoint sets of unequal size.
@@ -118,6 +128,7 @@ class PoseDataset(Dataset):
         image_scale: float = 1.0,
         depth_fill: bool | list[bool] = False,
         min_points: int = MIN_VALID_POINTS,
+        with_depth: bool = False,
     ) -> None:
         if not obj_ids:
             raise So3poseError("PoseDataset: obj_ids is empty")
@@ -133,6 +144,7 @@ class PoseDataset(Dataset):
         self.obj_ids = [int(o) for o in obj_ids]
         self.keypoints = {o: keypoints[o] for o in self.obj_ids}
         self.n_points = int(n_points)
+        self.with_depth = bool(with_depth)
         self.augment = self._per_split(augment, "augment")
         self.depth_fill = self._per_split(depth_fill, "depth_fill")
         self.seed = int(seed)
@@ -185,10 +197,13 @@ class PoseDataset(Dataset):
             from so3pose.data.depth_fill import fill_depth
 
             frame.depth = fill_depth(frame.depth)
-        return make_sample(
+        sample = make_sample(
             frame, self.obj_ids, self.keypoints, self.n_points, rng, self.image_scale,
             self.min_points,
         )  # fmt: skip
+        if self.with_depth:
+            sample.update(depth_entries(frame.depth, frame.K))
+        return sample
 
     def __getitem__(self, i: int) -> dict[str, Any] | None:
         """Item ``i``, or ``None`` (counted) when its frame cannot be used."""
@@ -204,6 +219,8 @@ class PoseDataset(Dataset):
 
 
 STACKED = ("rgb", "points", "normals", "pix_idx", "labels", "kp_ofst", "ctr_ofst", "K")
+OPTIONAL_STACKED = ("depth", "K_depth")
+"""Stacked when every kept sample has them (``PoseDataset(with_depth=True)``)."""
 
 
 def collate(samples: list[dict[str, Any] | None]) -> dict[str, Any]:
@@ -227,6 +244,12 @@ def collate(samples: list[dict[str, Any] | None]) -> dict[str, Any]:
         if len(shapes) != 1:
             raise So3poseError(f"cannot batch samples with different {key} shapes: {shapes}")
         batch[key] = torch.stack([s[key] for s in kept])
+    for key in OPTIONAL_STACKED:
+        if all(key in s for s in kept):
+            shapes = {tuple(s[key].shape) for s in kept}
+            if len(shapes) != 1:
+                raise So3poseError(f"cannot batch samples with different {key} shapes: {shapes}")
+            batch[key] = torch.stack([s[key] for s in kept])
     batch["scene_id"] = torch.tensor([s["scene_id"] for s in kept], dtype=torch.int64)
     batch["im_id"] = torch.tensor([s["im_id"] for s in kept], dtype=torch.int64)
     batch["gt"] = [s["gt"] for s in kept]

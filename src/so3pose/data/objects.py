@@ -255,11 +255,48 @@ def write_ply_mm(path: str | Path, mesh: trimesh.Trimesh) -> None:
     os.replace(tmp, path)
 
 
+SCORING_MAX_EDGE = 0.006
+"""Longest edge (m) of the demo meshes written to ``models/`` (:func:`dense_vertices_mesh`)."""
+
+
+def dense_vertices_mesh(
+    mesh: trimesh.Trimesh, max_edge: float = SCORING_MAX_EDGE
+) -> trimesh.Trimesh:
+    """The same surface and colours, subdivided until no edge is longer than ``max_edge`` (m).
+
+    BOP scoring (ADD, ADD-S, MSSD, MSPD) averages or maximises over the *vertices* of the model,
+    which stands for the surface only when the vertices cover it evenly, as in scanned models.
+    The low-poly demo solids (the L-block has 12 vertices) would be scored on their corners
+    alone, where any rotation error is largest. Vertex colours are interpolated
+    barycentrically within the original faces, so renders of the result look the same.
+    """
+    v, f, parent = trimesh.remesh.subdivide_to_size(
+        mesh.vertices, mesh.faces, max_edge, max_iter=30, return_index=True
+    )
+    out = trimesh.Trimesh(v, f, process=False)
+    colors = getattr(mesh.visual, "vertex_colors", None)
+    if colors is not None and len(colors) == len(mesh.vertices):
+        # Each new vertex lies in the original face of any new face that uses it.
+        owner = np.empty(len(v), dtype=np.int64)
+        owner[f.reshape(-1)] = np.repeat(parent, 3)
+        tri = mesh.vertices[mesh.faces[owner]]
+        bary = trimesh.triangles.points_to_barycentric(tri, v)
+        bary = np.clip(bary, 0.0, 1.0)
+        bary /= bary.sum(1, keepdims=True)
+        c = np.einsum("nk,nkc->nc", bary, colors[mesh.faces[owner]].astype(np.float64))
+        rgba = np.clip(np.round(c), 0, 255).astype(np.uint8)
+        out.visual = trimesh.visual.ColorVisuals(out, vertex_colors=rgba)
+    return out
+
+
 def write_demo_models(models_dir: str | Path) -> dict[int, trimesh.Trimesh]:
     """Write the demo objects as BOP ``models/``: ``obj_00000X.ply`` (mm) + models_info.json.
 
+    The PLY files hold :func:`dense_vertices_mesh` of each object (same surface, vertices at
+    most ``SCORING_MAX_EDGE`` apart), so that the BOP metrics see the whole surface.
+
     Returns:
-        The meshes written (metres), ``{obj_id: mesh}``.
+        The meshes as built (metres, before subdivision), ``{obj_id: mesh}``.
     """
     from so3pose.data import bop
 
@@ -268,7 +305,7 @@ def write_demo_models(models_dir: str | Path) -> dict[int, trimesh.Trimesh]:
     meshes = demo_objects()
     infos = {}
     for obj_id, mesh in meshes.items():
-        write_ply_mm(bop.model_path(models_dir, obj_id), mesh)
+        write_ply_mm(bop.model_path(models_dir, obj_id), dense_vertices_mesh(mesh))
         infos[obj_id] = model_info_from_mesh(obj_id, mesh, *demo_symmetries(obj_id))
     bop.write_models_info(models_dir / "models_info.json", infos)
     return meshes

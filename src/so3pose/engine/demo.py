@@ -1,4 +1,4 @@
-"""``so3pose demo``: the embedded demo end to end (render, [train], evaluate with and without ICP).
+"""``so3pose demo``: the embedded demo end to end (render, [train], evaluate three ways).
 
 Folder layout under ``--out`` (default ``./so3pose_demo``)::
 
@@ -6,7 +6,7 @@ Folder layout under ``--out`` (default ``./so3pose_demo``)::
       models/                  the demo meshes (mm) + models_info.json
       test/, train/            rendered splits; ``<split>/.demo_done.json`` marks a finished split
     runs/small_<M>min/         run folder of ``--train-minutes M`` (``.demo_done.json`` when done)
-    eval/<model>/no_icp/, eval/<model>/icp/   ``so3pose evaluate`` outputs (results CSV,
+    eval/<model>/{no_icp,icp,search}/      ``so3pose evaluate`` outputs (results CSV,
                                report.json, table.txt, accuracy.png, overlays/, evaluate.log)
 
 A split (or a training run) is reused on the next run only when its completion marker exists
@@ -27,10 +27,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from so3pose.errors import So3poseError
+
 ASSET_CHECKPOINT = "demo_small.pt"
 ASSET_INFO = "demo_small.json"
 MARKER = ".demo_done.json"
-MARKER_VERSION = 1
+MARKER_VERSION = 2
 
 DEMO_SIZE = (240, 320)
 """(H, W) of the demo renders: LineMOD intrinsics scaled by 1/2 (what ``small`` is meant for)."""
@@ -167,35 +169,43 @@ def train_demo_model(
     return run_dir
 
 
-def evaluate_both(
+MODES = ("no_icp", "icp", "search")
+"""Evaluation modes of the demo: the network's poses, + ICP, + the model-based pose search."""
+MODE_TITLES = {"no_icp": "network", "icp": "network + ICP", "search": "network + search"}
+
+
+def evaluate_modes(
     checkpoint: Path,
     data_dir: Path,
     out_dir: Path,
     device: str = "auto",
     n_overlays: int = 4,
     split: str = "test",
-    modes: tuple[str, ...] = ("no_icp", "icp"),
+    modes: tuple[str, ...] = MODES,
 ) -> dict[str, dict[str, Any]]:
-    """``so3pose evaluate`` on the demo test split without and with ICP.
+    """``so3pose evaluate`` on the demo test split once per mode (see :data:`MODES`).
 
     The per-object tables ``evaluate`` prints go to ``<out>/<mode>/evaluate.log`` (progress bars
-    stay on stderr). Returns ``{"no_icp": report, "icp": report}`` (DESIGN §6 report dicts).
+    stay on stderr). Returns ``{mode: report}`` (DESIGN §6 report dicts).
     """
     from so3pose.config import EvalConfig
     from so3pose.engine.evaluate import evaluate
 
+    unknown = [m for m in modes if m not in MODES]
+    if unknown:
+        raise So3poseError(f"unknown evaluation modes {unknown}; choose from {list(MODES)}")
     reports = {}
     for mode in modes:
-        icp = mode == "icp"
         out = out_dir / mode
         cfg = EvalConfig(
             run=str(checkpoint),
             dataset=str(data_dir),
             out=str(out),
             split=split,
-            icp=icp,
+            icp=mode == "icp",
+            search=mode == "search",
             device=device,
-            n_overlays=n_overlays if not icp else 0,
+            n_overlays=n_overlays if mode == "no_icp" else 0,
         )
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf):
@@ -207,31 +217,35 @@ def evaluate_both(
 def format_demo_table(
     reports: dict[str, dict[str, Any]], symmetric_ids=(), names: dict[int, str] | None = None
 ) -> str:
-    """Per-object ADD-S AUC, ADD(-S) AUC and ADD(-S)-0.1d without and with ICP (percent)."""
+    """Per-object ADD-S AUC, ADD(-S) AUC and ADD(-S)-0.1d of each mode (percent), modes in the
+    order of :data:`MODES`."""
     sym = {int(s) for s in symmetric_ids}
     names = names or {}
+    modes = [m for m in MODES if m in reports]
     keys = ("adds_auc", "add_s_auc", "add_s_01d")
-    cols = ("ADD-S AUC", "ADD(-S) AUC", "ADD(-S)-.1d")
-    width = 12
-    head1 = f"{'':<18}{'':>6}" + f"{'without ICP':^{3 * width}}" + f"{'with ICP':^{3 * width}}"
-    head2 = f"{'Object':<18}{'n':>6}" + "".join(f"{c:>{width}}" for c in cols * 2)
+    cols = ("ADD-S AUC", "ADD(-S)AUC", "ADD(-S).1d")
+    width = 11
+    group = 3 * width
+    head1 = f"{'':<16}{'':>5}" + "".join(f"{MODE_TITLES[m]:^{group}}" for m in modes)
+    head2 = f"{'Object':<16}{'n':>5}" + "".join(f"{c:>{width}}" for c in cols * len(modes))
     rule = "-" * len(head2)
-    a, b = reports["no_icp"], reports["icp"]
+    first = reports[modes[0]]
 
-    def row(label: str, n: int, ra: dict, rb: dict) -> str:
-        vals = [float(ra[k]) for k in keys] + [float(rb[k]) for k in keys]
-        return f"{label:<18}{n:>6}" + "".join(f"{v:>{width}.2f}" for v in vals)
+    def row(label: str, n: int, entries: list[dict]) -> str:
+        vals = [float(e[k]) for e in entries for k in keys]
+        return f"{label:<16}{n:>5}" + "".join(f"{v:>{width}.2f}" for v in vals)
 
     lines = [head1, head2, rule]
-    for key, ra in a["per_object"].items():
+    for key, ra in first["per_object"].items():
         obj_id = int(key)
         label = f"{obj_id:02d} {names.get(obj_id, '')}".rstrip() + ("*" if obj_id in sym else "")
-        lines.append(row(label, int(ra["n"]), ra, b["per_object"][key]))
+        lines.append(row(label, int(ra["n"]), [reports[m]["per_object"][key] for m in modes]))
     lines.append(rule)
-    lines.append(row("Mean", int(a["mean"]["n"]), a["mean"], b["mean"]))
-    lines.append(row("All", int(a["mean"]["n"]), a["all"], b["all"]))
+    lines.append(row("Mean", int(first["mean"]["n"]), [reports[m]["mean"] for m in modes]))
+    lines.append(row("All", int(first["mean"]["n"]), [reports[m]["all"] for m in modes]))
     lines.append(
-        "AUC: VOCap on [0, 0.1 m]; .1d: ADD(-S) < 0.1 x diameter; *: symmetric (ADD-S in ADD(-S))"
+        "AUC: VOCap on [0, 0.1 m]; .1d: ADD(-S) < 0.1 x diameter; *: symmetric (ADD-S in ADD(-S));"
+        "\nsearch: model-based multi-start ICP on the depth image (not the network alone)"
     )
     return "\n".join(lines)
 

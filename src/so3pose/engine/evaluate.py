@@ -78,6 +78,7 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         seed=est.seed,
         image_scale=est.image_scale,
         depth_fill=est.depth_fill,
+        with_depth=cfg.search,
     )
     n_frames = len(data) if cfg.max_frames is None else min(len(data), cfg.max_frames)
     subset = torch.utils.data.Subset(data, list(range(n_frames)))
@@ -97,7 +98,7 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         if cuda:
             torch.cuda.synchronize()
         t0 = time.perf_counter()
-        poses = est.poses_for_batch(batch, icp=cfg.icp, oracle=cfg.oracle)[0]
+        poses = est.poses_for_batch(batch, icp=cfg.icp, oracle=cfg.oracle, search=cfg.search)[0]
         if cuda:
             torch.cuda.synchronize()
         dt = time.perf_counter() - t0

@@ -138,6 +138,7 @@ def poses_to_json(poses, K: np.ndarray, cfg: PredictConfig) -> dict[str, Any]:
         "K": np.asarray(K).tolist(),
         "run": str(cfg.run),
         "icp": cfg.icp,
+        "search": cfg.search,
         "poses": [
             {
                 "obj_id": int(obj_id),
@@ -160,7 +161,7 @@ def predict(cfg: PredictConfig) -> list[tuple[int, np.ndarray, np.ndarray, float
     from so3pose.runtime_onnx import load_estimator
 
     estimator = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx)
-    poses = estimator.predict(rgb, depth, K, icp=cfg.icp)
+    poses = estimator.predict(rgb, depth, K, icp=cfg.icp, search=cfg.search)
     write_json_atomic(cfg.out, poses_to_json(poses, K, cfg))
     if cfg.overlay:
         from so3pose.viz import draw_overlay, save_image
