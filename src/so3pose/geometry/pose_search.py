@@ -7,10 +7,12 @@ pose is far from it. :func:`search_pose` therefore starts ICP from many rotation
 estimated object centre and keeps the pose that best explains the depth image:
 
 1. hypotheses: the first rotation ``R0`` and ``n_hypotheses - 1`` fixed pseudo-random rotations
-   (seeded, the same for every call), each placed so that the model centroid stays where the
-   first estimate put it;
-2. a few coarse ICP iterations of all hypotheses at once (one KD-tree query per iteration for
-   all of them; pairs observed point -> nearest model point, as the default ICP direction);
+   (seeded, the same for every call) about a centre estimated from the observed points (their
+   mean, pushed away from the camera by about the object's radius), plus the first estimate
+   itself;
+2. a few coarse ICP iterations of all hypotheses at once (one grid lookup per iteration for all
+   of them, :class:`NearestGrid`; pairs observed point -> nearest model point, as the default
+   ICP direction; the pair distance shrinks from ``coarse_corr_dist`` to ``max_corr_dist``);
 3. score of a pose = fraction of observed points within ``inlier_dist`` of the posed model minus
    ``free_space_weight`` x the *free-space violation*: the fraction of posed model points that
    project onto a valid depth pixel lying more than ``free_space_margin`` *behind* them (the
@@ -196,6 +198,8 @@ def search_pose(
     coarse_iters: int = 6,
     keep: int = 3,
     max_corr_dist: float = 0.02,
+    coarse_corr_dist: float = 0.05,
+    centre_depth: float = 0.9,
     inlier_dist: float = 0.01,
     free_space_margin: float = 0.015,
     free_space_weight: float = 1.0,
@@ -215,6 +219,13 @@ def search_pose(
         keep: hypotheses refined further (``fine_iters`` ICP iterations, with the first
             estimate) after the ranking.
         max_corr_dist: ICP pair rejection distance, metres.
+        coarse_corr_dist: pair rejection distance of the first coarse iteration (metres); it
+            shrinks linearly to ``max_corr_dist`` over the coarse iterations, so that
+            hypotheses whose centre is a few centimetres off still find their pairs.
+        centre_depth: the hypotheses' object centre is the mean of the observed points moved
+            away from the camera by ``centre_depth`` x the model's mean radius (mean distance
+            of the model points to their centroid). 0.9 was the best of 0.5 / 0.7 / 0.9 / 1.1
+            on 30 demo *training* renders (ADD(-S)-0.1d 60.7 / 63.2 / 67.5 / 65.8 %).
         inlier_dist: distance under which an observed point counts as explained, metres.
         free_space_margin, free_space_weight: the free-space term (module docstring).
         seed: seed of the hypothesis rotations.
@@ -239,12 +250,19 @@ def search_pose(
     if len(obs) < 3 or len(model) < 3:
         return R0.copy(), t0.copy(), float("-inf")
     tree = cKDTree(model)
-    grid = _grid_for(model, float(max_corr_dist))
+    widest = float(max(coarse_corr_dist, max_corr_dist))
+    grid = _grid_for(model, widest)
     centroid = model.mean(0)
-    c_cam = R0 @ centroid + t0
-    R = R0[None] @ _hypothesis_rotations(n_hypotheses, seed)  # rotations about the centroid
+    # Hypotheses turn about a centre estimated from the observed points: the camera sees the
+    # near side of the object, so its centre lies behind their mean, along the viewing ray.
+    # (The network's centre was 2-5 cm off on the demo renders; see centre_depth.)
+    mean_obs = obs.mean(0)
+    radius = float(np.linalg.norm(model - centroid, axis=1).mean())
+    c_cam = mean_obs + centre_depth * radius * mean_obs / max(np.linalg.norm(mean_obs), 1e-9)
+    R = R0[None] @ _hypothesis_rotations(n_hypotheses, seed)
     t = c_cam[None] - R @ centroid
-    R, t = _batched_icp(grid, model, obs, R, t, coarse_iters, max_corr_dist)
+    for dist in np.linspace(widest, max_corr_dist, coarse_iters):
+        R, t = _batched_icp(grid, model, obs, R, t, 1, float(dist))
     args = (dmap, Kmat, inlier_dist, free_space_margin, free_space_weight)
     score = pose_score(tree, model, obs, R, t, *args)
     best = np.argsort(-score, kind="stable")[: min(keep, len(R))]
