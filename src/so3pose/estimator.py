@@ -137,23 +137,30 @@ class Estimator:
         return {k: v.to(self.device) if torch.is_tensor(v) else v for k, v in batch.items()}
 
     @torch.no_grad()
+    def network_outputs(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """The network's outputs (float32) on a Batch dict (``PoseNet.forward``)."""
+        return {k: v.float() for k, v in self.model(batch).items()}
+
+    @torch.no_grad()
     def poses_for_batch(
         self,
         batch: Mapping[str, Any],
         icp: bool = False,
         oracle: bool = False,
         search: bool = False,
+        outputs: Mapping[str, torch.Tensor] | None = None,
     ) -> list[list[tuple[int, np.ndarray, np.ndarray, float]]]:
         """Poses of every sample of a Batch dict (network, or ``oracle``: GT targets).
+
+        ``outputs``: the batch's :meth:`network_outputs` when already computed (not run again).
 
         ``search``: model-based multi-start ICP after the network (:mod:`so3pose.pose`, step 5;
         uses the batch's ``depth`` and ``K_depth`` when present).
         """
         from so3pose.pose import poses_for_batch
 
-        outputs = None
-        if not oracle:
-            outputs = {k: v.float() for k, v in self.model(batch).items()}
+        if not oracle and outputs is None:
+            outputs = self.network_outputs(batch)
         return poses_for_batch(  # type: ignore[return-value]
             batch,
             outputs,

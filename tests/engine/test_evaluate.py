@@ -57,3 +57,29 @@ def test_bad_inputs_are_one_line(trained_run, tiny_dataset, tmp_path, capsys):
         assert main(base + extra) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and needle in err
+
+
+def test_modes_in_one_pass_match_separate_runs(trained_run, tiny_dataset, tmp_path, capsys):
+    from so3pose.config import EvalConfig
+    from so3pose.engine.evaluate import evaluate, evaluate_modes
+
+    cfg = EvalConfig(run=str(trained_run), dataset=str(tiny_dataset), out=str(tmp_path / "all"),
+                     device="cpu", n_overlays=0)  # fmt: skip
+    modes = {"no_icp": {}, "icp": {"icp": True}, "search": {"search": True}}
+    together = evaluate_modes(cfg, modes)
+    assert set(together) == set(modes)
+    for name, flags in modes.items():
+        alone_cfg = EvalConfig(run=cfg.run, dataset=cfg.dataset, out=str(tmp_path / name),
+                               device="cpu", n_overlays=0, **flags)  # fmt: skip
+        alone = evaluate(alone_cfg)
+        assert together[name] == alone
+        csv = f"so3pose_{tiny_dataset.name}-test.csv"
+        a = bop.read_results_csv(tmp_path / "all" / name / csv)
+        b = bop.read_results_csv(tmp_path / name / csv)
+        assert [(e.obj_id, e.score) for e in a] == [(e.obj_id, e.score) for e in b]
+        for x, y in zip(a, b, strict=True):
+            assert (x.R == y.R).all() and (x.t == y.t).all()
+        saved = json.loads((tmp_path / "all" / name / "eval_config.json").read_text())
+        assert saved["icp"] == flags.get("icp", False)
+        assert saved["search"] == flags.get("search", False)
+    capsys.readouterr()

@@ -37,6 +37,9 @@ def test_predict_rendered_frame(trained_run, tiny_dataset, tmp_path):
     argv[argv.index("--run") + 1] = str(trained_run / "checkpoints" / "last.pt")
     assert main([*argv, "--icp"]) == 0
     assert json.loads((tmp_path / "p.json").read_text())["icp"] is True
+    assert main([*argv, "--search"]) == 0  # model-based pose search after the network
+    doc = _check_poses_json(tmp_path / "p.json", set(range(1, 7)))
+    assert doc["search"] is True and doc["icp"] is False
 
 
 def test_predict_real_ycb_frames(trained_run, shared_data, tmp_path):

@@ -183,34 +183,26 @@ def evaluate_modes(
     split: str = "test",
     modes: tuple[str, ...] = MODES,
 ) -> dict[str, dict[str, Any]]:
-    """``so3pose evaluate`` on the demo test split once per mode (see :data:`MODES`).
+    """``so3pose evaluate`` of each mode (see :data:`MODES`) in one pass over the split.
 
     The per-object tables ``evaluate`` prints go to ``<out>/<mode>/evaluate.log`` (progress bars
-    stay on stderr). Returns ``{mode: report}`` (DESIGN §6 report dicts).
+    stay on stderr); overlays are drawn for the first mode. Returns ``{mode: report}`` (DESIGN
+    §6 report dicts).
     """
     from so3pose.config import EvalConfig
-    from so3pose.engine.evaluate import evaluate
+    from so3pose.engine.evaluate import evaluate_modes as run_modes
 
     unknown = [m for m in modes if m not in MODES]
     if unknown:
         raise So3poseError(f"unknown evaluation modes {unknown}; choose from {list(MODES)}")
-    reports = {}
+    cfg = EvalConfig(run=str(checkpoint), dataset=str(data_dir), out=str(out_dir), split=split,
+                     device=device, n_overlays=n_overlays)  # fmt: skip
+    flags = {m: {"icp": m == "icp", "search": m == "search"} for m in modes}
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        reports = run_modes(cfg, flags)
     for mode in modes:
-        out = out_dir / mode
-        cfg = EvalConfig(
-            run=str(checkpoint),
-            dataset=str(data_dir),
-            out=str(out),
-            split=split,
-            icp=mode == "icp",
-            search=mode == "search",
-            device=device,
-            n_overlays=n_overlays if mode == "no_icp" else 0,
-        )
-        buf = io.StringIO()
-        with contextlib.redirect_stdout(buf):
-            reports[mode] = evaluate(cfg)
-        (out / "evaluate.log").write_text(buf.getvalue())
+        (out_dir / mode / "evaluate.log").write_text(buf.getvalue())
     return reports
 
 

@@ -9,8 +9,9 @@ Writes into ``--out``:
     ``overlays/<scene>_<im>.png``      ground truth (left) and estimates (right), first frames;
     ``eval_config.json``               the resolved evaluation settings.
 
-Time per image: network forward + voting + fitting (+ ICP) of that image, excluding data
-loading; CUDA is synchronised before the clock is read.
+Time per image: network forward + voting + fitting (+ ICP or search) of that image, excluding
+data loading; CUDA is synchronised before the clock is read. :func:`evaluate_modes` scores
+several refinements in one pass (the demo: network, + ICP, + search), each into its folder.
 """
 
 import dataclasses
@@ -50,8 +51,37 @@ def _overlay(batch: dict[str, Any], poses, est) -> np.ndarray:
     return np.concatenate([left, sep, right], axis=1)
 
 
+@dataclasses.dataclass
+class _ModeOutput:
+    """Estimates and timings of one evaluation mode (refinement) during the pass."""
+
+    out: Path
+    icp: bool
+    search: bool
+    csv: Path
+    estimates: list = dataclasses.field(default_factory=list)
+    times: list = dataclasses.field(default_factory=list)
+
+
 def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     """Run the evaluation; returns the score report."""
+    mode = {"icp": cfg.icp, "search": cfg.search}
+    return evaluate_modes(cfg, {"": mode})[""]
+
+
+def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[str, dict]:
+    """Evaluate several refinements in one pass over the split (the network runs once a frame).
+
+    Args:
+        cfg: the evaluation settings; its ``icp`` / ``search`` flags are replaced per mode.
+        modes: name -> ``{"icp": bool, "search": bool}``; each mode writes the outputs listed
+            in the module docstring into ``cfg.out / name`` (``""``: into ``cfg.out``) and
+            prints its table. Overlays are drawn for the first mode only.
+
+    Returns:
+        name -> score report. A mode's time per image is the network's time plus its own
+        voting, fitting and refinement.
+    """
     from tqdm import tqdm
 
     from so3pose import scoring
@@ -60,10 +90,11 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     from so3pose.data.dataset import PoseDataset, collate
     from so3pose.viz import plot_accuracy_curves, save_image
 
+    if not modes:
+        raise So3poseError("evaluate_modes: no mode given")
     dataset = Path(cfg.dataset)
     if not dataset.is_dir():
         raise So3poseError(f"--dataset: folder not found: {dataset}")
-    out = Path(cfg.out)
     targets = _targets_path(cfg)
     from so3pose.runtime_onnx import load_estimator
 
@@ -78,52 +109,75 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         seed=est.seed,
         image_scale=est.image_scale,
         depth_fill=est.depth_fill,
-        with_depth=cfg.search,
+        with_depth=any(m.get("search", False) for m in modes.values()),
     )
     n_frames = len(data) if cfg.max_frames is None else min(len(data), cfg.max_frames)
     subset = torch.utils.data.Subset(data, list(range(n_frames)))
     loader = DataLoader(subset, batch_size=1, shuffle=False, num_workers=cfg.workers,
                         collate_fn=collate)  # fmt: skip
-    out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "eval_config.json", dataclasses.asdict(cfg) | {"targets": str(targets)})
-    csv_path = out / f"so3pose_{dataset.resolve().name}-{cfg.split}.csv"
-    estimates: list[bop.PoseEstimate] = []
-    n_skipped, times = 0, []
+    csv_name = f"so3pose_{dataset.resolve().name}-{cfg.split}.csv"
+    outs: dict[str, _ModeOutput] = {}
+    for name, flags in modes.items():
+        out = Path(cfg.out) / name if name else Path(cfg.out)
+        out.mkdir(parents=True, exist_ok=True)
+        icp, search = bool(flags.get("icp", False)), bool(flags.get("search", False))
+        mode_cfg = dataclasses.replace(cfg, out=str(out), icp=icp, search=search)
+        write_json_atomic(
+            out / "eval_config.json", dataclasses.asdict(mode_cfg) | {"targets": str(targets)}
+        )
+        outs[name] = _ModeOutput(out, icp, search, out / csv_name)
+    first = next(iter(outs.values()))
+    n_skipped = 0
     cuda = est.device.type == "cuda"
+
+    def clock() -> float:
+        if cuda:
+            torch.cuda.synchronize()
+        return time.perf_counter()
+
     for i, batch in enumerate(tqdm(loader, total=n_frames, desc="evaluate", unit="img")):
         if batch["batch_size"] == 0:
             n_skipped += 1
             continue
         batch = {k: v.to(est.device) if torch.is_tensor(v) else v for k, v in batch.items()}
-        if cuda:
-            torch.cuda.synchronize()
-        t0 = time.perf_counter()
-        poses = est.poses_for_batch(batch, icp=cfg.icp, oracle=cfg.oracle, search=cfg.search)[0]
-        if cuda:
-            torch.cuda.synchronize()
-        dt = time.perf_counter() - t0
-        times.append(dt)
+        t0 = clock()
+        outputs = None if cfg.oracle else est.network_outputs(batch)
+        t_net = clock() - t0
         sid, iid = int(batch["scene_id"][0]), int(batch["im_id"][0])
-        for obj_id, R, t, score in poses:
-            estimates.append(bop.PoseEstimate(sid, iid, int(obj_id), float(score), R, t, dt))
-        if i < cfg.n_overlays:
-            save_image(out / "overlays" / f"{sid:06d}_{iid:06d}.png", _overlay(batch, poses, est))
-        if (i + 1) % FLUSH_EVERY == 0:
-            bop.write_results_csv(csv_path, estimates)
-    bop.write_results_csv(csv_path, estimates)
+        for m in outs.values():
+            t1 = clock()
+            poses = est.poses_for_batch(
+                batch, icp=m.icp, oracle=cfg.oracle, search=m.search, outputs=outputs
+            )[0]
+            dt = t_net + clock() - t1
+            m.times.append(dt)
+            for obj_id, R, t, score in poses:
+                m.estimates.append(bop.PoseEstimate(sid, iid, int(obj_id), float(score), R, t, dt))
+            if m is first and i < cfg.n_overlays:
+                save_image(m.out / "overlays" / f"{sid:06d}_{iid:06d}.png",
+                           _overlay(batch, poses, est))  # fmt: skip
+            if (i + 1) % FLUSH_EVERY == 0:
+                bop.write_results_csv(m.csv, m.estimates)
     sym = scoring.symmetric_ids_of(dataset, cfg.symmetric_ids)
-    report, errors = scoring.score_estimates_with_errors(
-        dataset, cfg.split, estimates, targets, sym
-    )
-    report_out = dict(report)
-    write_json_atomic(out / "report.json", report_out)
-    table = scoring.format_table(report, sym)
-    (out / "table.txt").write_text(table + "\n")
-    title = f"{dataset.name}/{cfg.split}" + (" (oracle)" if cfg.oracle else "")
-    curves = {k: errors[k] for k in ("ADD-S", "ADD(-S)")}
-    plot_accuracy_curves(curves, out / "accuracy.png", title=title)
-    print(table)
-    mean_ms = 1000.0 * float(np.mean(times)) if times else float("nan")
-    print(f"{len(times)} images ({n_skipped} skipped: too little depth or unreadable), "
-          f"{len(estimates)} estimates, {mean_ms:.1f} ms/image; results in {out}")  # fmt: skip
-    return report
+    reports = {}
+    for name, m in outs.items():
+        bop.write_results_csv(m.csv, m.estimates)
+        report, errors = scoring.score_estimates_with_errors(
+            dataset, cfg.split, m.estimates, targets, sym
+        )
+        write_json_atomic(m.out / "report.json", dict(report))
+        table = scoring.format_table(report, sym)
+        (m.out / "table.txt").write_text(table + "\n")
+        title = f"{dataset.name}/{cfg.split}" + (" (oracle)" if cfg.oracle else "")
+        if name:
+            title += f" ({name})"
+        curves = {k: errors[k] for k in ("ADD-S", "ADD(-S)")}
+        plot_accuracy_curves(curves, m.out / "accuracy.png", title=title)
+        print(table)
+        mean_ms = 1000.0 * float(np.mean(m.times)) if m.times else float("nan")
+        print(
+            f"{len(m.times)} images ({n_skipped} skipped: too little depth or unreadable), "
+            f"{len(m.estimates)} estimates, {mean_ms:.1f} ms/image; results in {m.out}"
+        )
+        reports[name] = report
+    return reports
