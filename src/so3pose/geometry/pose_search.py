@@ -70,7 +70,7 @@ def free_space_violation(
         (H,) fraction, over the posed model points that project inside the image onto a valid
         depth pixel, of those whose observed depth is more than ``margin`` larger than their z.
     """
-    pts = np.einsum("hij,pj->hpi", R, model_obj) + t[:, None, :]  # (H, P, 3) camera frame
+    pts = np.matmul(model_obj[None], np.transpose(R, (0, 2, 1))) + t[:, None, :]  # (H, P, 3)
     z = pts[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         u = np.floor(K[0, 0] * pts[..., 0] / z + K[0, 2]).astype(np.int64, copy=False)
@@ -194,9 +194,10 @@ def search_pose(
     t_init: Any,
     depth: Any = None,
     K: Any = None,
-    n_hypotheses: int = 64,
+    n_hypotheses: int = 256,
     coarse_iters: int = 6,
-    keep: int = 3,
+    coarse_points: int = 50,
+    keep: int = 4,
     max_corr_dist: float = 0.02,
     coarse_corr_dist: float = 0.05,
     centre_depth: float = 0.9,
@@ -214,8 +215,13 @@ def search_pose(
         R_init: (3, 3) first rotation; t_init: (3,) first translation (object to camera).
         depth: optional (Hd, Wd) depth image in metres (0 = missing) for the free-space term;
             K: its (3, 3) intrinsics. Without them the score is the inlier fraction alone.
-        n_hypotheses: starting rotations (the first estimate included).
+        n_hypotheses: starting rotations (the first estimate's included). The defaults
+            (256 hypotheses, 50 points until the ranking, 4 kept) scored 76.9 % ADD(-S)-0.1d
+            on 30 demo training renders against 67.5 % for (64, 150, 3), 70.1 % for
+            (512, 30, 6) and 75.2 % for (384, 50, 6), at 33 ms per object.
         coarse_iters: ICP iterations of every hypothesis before they are ranked.
+        coarse_points: observed points (evenly subsampled) used until the ranking; the
+            ranking's free-space term uses ``4 * coarse_points`` model points.
         keep: hypotheses refined further (``fine_iters`` ICP iterations, with the first
             estimate) after the ranking.
         max_corr_dist: ICP pair rejection distance, metres.
@@ -249,6 +255,7 @@ def search_pose(
     Kmat = None if K is None else np.asarray(K, dtype=np.float64)
     if len(obs) < 3 or len(model) < 3:
         return R0.copy(), t0.copy(), float("-inf")
+    n_obs = len(obs)
     tree = cKDTree(model)
     widest = float(max(coarse_corr_dist, max_corr_dist))
     grid = _grid_for(model, widest)
@@ -261,10 +268,13 @@ def search_pose(
     c_cam = mean_obs + centre_depth * radius * mean_obs / max(np.linalg.norm(mean_obs), 1e-9)
     R = R0[None] @ _hypothesis_rotations(n_hypotheses, seed)
     t = c_cam[None] - R @ centroid
+    few = obs[np.linspace(0, n_obs - 1, min(n_obs, coarse_points)).round().astype(np.int64)]
     for dist in np.linspace(widest, max_corr_dist, coarse_iters):
-        R, t = _batched_icp(grid, model, obs, R, t, 1, float(dist))
+        R, t = _batched_icp(grid, model, few, R, t, 1, float(dist))
     args = (dmap, Kmat, inlier_dist, free_space_margin, free_space_weight)
-    score = pose_score(tree, model, obs, R, t, *args)
+    sparse_model = model[np.linspace(0, len(model) - 1, min(len(model), 4 * coarse_points))
+                         .round().astype(np.int64)]  # fmt: skip
+    score = pose_score(tree, sparse_model, few, R, t, *args)
     best = np.argsort(-score, kind="stable")[: min(keep, len(R))]
     R_c = np.concatenate([R0[None], R[best]])  # the first estimate competes too
     t_c = np.concatenate([t0[None], t[best]])
