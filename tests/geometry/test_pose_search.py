@@ -36,7 +36,9 @@ def _depth_of(mesh, R, t):
 
 
 def _pose():
-    R = rotvec_to_rotmat(np.array([0.4, -0.7, 0.3]))
+    """A pose that shows the rod to the camera (20 % of the visible points; with the rod hidden
+    the view is ambiguous: the box alone is symmetric under a half turn)."""
+    R = rotvec_to_rotmat(np.array([2.5, 0.4, 0.3]))
     return R, np.array([0.01, -0.02, 0.45])
 
 
@@ -54,6 +56,7 @@ def test_search_recovers_a_pose_that_plain_icp_does_not():
     mesh = _mesh()
     R_gt, t_gt = _pose()
     depth, visible = _depth_of(mesh, R_gt, t_gt)
+    assert np.mean(((visible - t_gt) @ R_gt)[:, 2] > 0.021) > 0.1  # the rod is in view
     model = np.asarray(trimesh.sample.sample_surface(mesh, 800, seed=1)[0])
     obs = visible[:: max(1, len(visible) // 300)]
     # Wrong by 150 degrees about the model centroid, centre right (what a network gives when
