@@ -19,7 +19,7 @@ estimated object centre and keeps the pose that best explains the depth image:
    camera sees through where the model would be). The second term tells the visible side of an
    object from its hidden side, which the point distances alone cannot;
 4. more ICP iterations of the ``keep`` best hypotheses (and of the first estimate), re-scored;
-   the best pose wins.
+   the best pose wins and gets a last exact ICP (KD-tree pairs).
 
 It uses the object model and the depth image, not the network: in results it must be reported as
 its own refinement step (``--search``), next to the network's poses and plain ICP.
@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 from so3pose.errors import So3poseError
 from so3pose.geometry.checks import check_rotation_matrix, check_shape
 from so3pose.geometry.fitting import fit_rigid
+from so3pose.geometry.icp import icp
 from so3pose.geometry.rotations import random_rotmat
 
 __all__ = ["NearestGrid", "free_space_violation", "pose_score", "search_pose"]
@@ -281,4 +282,10 @@ def search_pose(
     R_c, t_c = _batched_icp(grid, model, obs, R_c, t_c, fine_iters, max_corr_dist)
     final = pose_score(tree, model, obs, R_c, t_c, *args)
     i = int(np.argmax(final))
-    return R_c[i], t_c[i], float(final[i])
+    # The grid pairs are approximate (up to sqrt(3) x 3 mm): finish with exact ICP.
+    R_best, t_best, _ = icp(model, obs, R_c[i], t_c[i], max_iters=fine_iters,
+                            max_corr_dist=max_corr_dist)  # fmt: skip
+    best_score = pose_score(tree, model, obs, R_best[None], t_best[None], *args)[0]
+    if best_score < final[i]:  # exact ICP never made it worse in tests; keep the better one
+        return R_c[i], t_c[i], float(final[i])
+    return R_best, t_best, float(best_score)
