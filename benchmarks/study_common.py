@@ -30,6 +30,9 @@ def common_args(parser: argparse.ArgumentParser, out: str, minutes: float) -> No
     parser.add_argument("--train-images", type=int, default=1500)
     parser.add_argument("--test-images", type=int, default=200)
     parser.add_argument("--icp", action="store_true", help="also evaluate with ICP")
+    parser.add_argument(
+        "--search", action="store_true", help="also evaluate with the model-based pose search"
+    )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke run")
@@ -53,6 +56,7 @@ def train_and_evaluate(
     eval_root: Path,
     icp: bool,
     device: str,
+    search: bool = False,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """Train ``model`` on ``data_train``'s train split, evaluate it on each named test split.
 
@@ -60,12 +64,12 @@ def train_and_evaluate(
         tests: name -> (dataset folder, split).
 
     Returns:
-        name -> {"no_icp": report[, "icp": report]}.
+        name -> {"no_icp": report[, "icp": report][, "search": report]}.
     """
     t0 = time.perf_counter()
     demo.train_demo_model(data_train, run_dir, minutes, device=device, model=model)
     print(f"[{model}] trained ({minutes:g} min budget) in {time.perf_counter() - t0:.0f} s")
-    modes = ("no_icp", "icp") if icp else ("no_icp",)
+    modes = ("no_icp",) + (("icp",) if icp else ()) + (("search",) if search else ())
     out = {}
     for name, (ds, split) in tests.items():
         out[name] = demo.evaluate_modes(

@@ -43,10 +43,12 @@ def main() -> None:
     demo.ensure_split(data, demo.SplitSpec("train", args.train_images, demo.TRAIN_SEED, **common))
     demo.ensure_split(data, demo.SplitSpec("test", args.test_images, demo.TEST_SEED, **common))
     run = out / "runs" / f"{args.model}_{args.minutes:g}min"
-    res = sc.train_and_evaluate(data, run, args.model, args.minutes, {"test": (data, "test")},
-                                out / "eval", args.icp, args.device)["test"]  # fmt: skip
-    modes = ["no_icp"] + (["icp"] if args.icp else [])
-    header = ["Object"] + [f"ADD(-S)-0.1d{' +ICP' if m == 'icp' else ''}" for m in modes]
+    tests = {"test": (data, "test")}
+    res = sc.train_and_evaluate(data, run, args.model, args.minutes, tests, out / "eval",
+                                args.icp, args.device, args.search)["test"]  # fmt: skip
+    modes = ["no_icp"] + (["icp"] if args.icp else []) + (["search"] if args.search else [])
+    suffix = {"no_icp": "", "icp": " +ICP", "search": " +search"}
+    header = ["Object"] + [f"ADD(-S)-0.1d{suffix[m]}" for m in modes]
     rows = []
     for obj_id, name in NAMES.items():
         r = [res[m]["per_object"].get(str(obj_id)) for m in modes]
