@@ -1,0 +1,75 @@
+"""Which makes rotations hard to learn: partial views, sensor noise, or the unknown centre?
+
+Usage: ``VIEW=full|half|half_noise|half_noise_jitter python learn_views.py OBJ_ID STEPS``
+(as run: 6 300, one thread). Like ``learn_one_object.py`` (VN encoder (24, 48, 48) + strict
+head, batch 8, Adam 1e-3, mallet), with the sampled surface points restricted to those facing
+the camera after the random rotation (``half``: normal . z < 0, self-occlusion ignored), plus
+N(0, 2 mm) point noise (``_noise``), plus the cloud centred on its own mean with N(0, 2 cm)
+jitter instead of the object's surface mean (``_jitter``). Prints the mean keypoint L1 (m) of
+every 50 batches (docs/accuracy.md).
+"""
+
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+import trimesh
+
+from so3pose.data.objects import demo_objects
+from so3pose.geometry.rotations import random_rotmat_torch
+from so3pose.keypoints import object_keypoints
+from so3pose.nn.e2i import E2ILayer
+from so3pose.nn.heads import EquivariantOffsetHead
+from so3pose.nn.knn import knn_indices
+from so3pose.nn.vn_encoder import VNPointEncoder
+
+torch.set_num_threads(1)
+torch.manual_seed(0)
+view = os.environ.get("VIEW", "full")
+mesh = demo_objects()[int(sys.argv[1])]
+K = torch.tensor(object_keypoints(mesh, 8)["kp"], dtype=torch.float32)
+pts_np, face = trimesh.sample.sample_surface(mesh, 40000, seed=0)
+pts_all = torch.tensor(np.asarray(pts_np), dtype=torch.float32)
+nrm_all = torch.tensor(np.asarray(mesh.face_normals[face]), dtype=torch.float32)
+enc = VNPointEncoder(k=16, channels=(24, 48, 48), use_normals=False)
+e2i = E2ILayer(enc.out_channels, 64)
+head = EquivariantOffsetHead(64, enc.out_channels, 8, 128)
+params = list(enc.parameters()) + list(e2i.parameters()) + list(head.parameters())
+opt = torch.optim.Adam(params, lr=1e-3)
+centre_ref = pts_all.mean(0)
+
+
+def batch(B: int = 8, N: int = 512) -> tuple[torch.Tensor, torch.Tensor]:
+    R = random_rotmat_torch(B)
+    clouds, targets = [], []
+    for b in range(B):
+        p = pts_all @ R[b].T
+        if view != "full":
+            p = p[(nrm_all @ R[b].T)[:, 2] < 0]  # facing a camera looking along +z
+        p = p[torch.randint(0, len(p), (N,))]
+        if "noise" in view:
+            p = p + 0.002 * torch.randn_like(p)
+        tgt = p[None] - (K @ R[b].T)[:, None]
+        centre = centre_ref @ R[b].T
+        if "jitter" in view:
+            centre = p.mean(0) + 0.02 * torch.randn(3)
+        clouds.append(p - centre)
+        targets.append(tgt)
+    return torch.stack(clouds), torch.stack(targets)
+
+
+t0, hist = time.time(), []
+for step in range(int(sys.argv[2])):
+    c, tgt = batch()
+    f = enc(c, None, knn_idx=knn_indices(c, enc.graph_k))
+    loss = (head(e2i(f), f) - tgt).abs().sum(-1).mean()
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    hist.append(loss.item())
+    if step % 50 == 49:
+        mag = tgt.abs().sum(-1).mean().item()
+        print(f"{step + 1} {np.mean(hist[-50:]):.4f} target {mag:.4f} {time.time() - t0:.0f}s",
+              flush=True)  # fmt: skip
