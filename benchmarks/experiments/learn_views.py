@@ -1,12 +1,12 @@
-"""Which makes rotations hard to learn: partial views, sensor noise, or the unknown centre?
+"""What makes rotations hard to learn: partial views, noise, an unknown centre, few points?
 
-Usage: ``VIEW=full|half|half_noise|half_noise_jitter python learn_views.py OBJ_ID STEPS``
-(as run: 6 300, one thread). Like ``learn_one_object.py`` (VN encoder (24, 48, 48) + strict
-head, batch 8, Adam 1e-3, mallet), with the sampled surface points restricted to those facing
-the camera after the random rotation (``half``: normal . z < 0, self-occlusion ignored), plus
-N(0, 2 mm) point noise (``_noise``), plus the cloud centred on its own mean with N(0, 2 cm)
-jitter instead of the object's surface mean (``_jitter``). Prints the mean keypoint L1 (m) of
-every 50 batches (docs/accuracy.md).
+Usage: ``VIEW=full|half|half_noise|half_noise_jitter [POINTS=512] python learn_views.py OBJ_ID
+STEPS`` (as run: 6 300, one thread; ``POINTS``: points per cloud). Like ``learn_one_object.py``
+(VN encoder (24, 48, 48) + strict head, batch 8, Adam 1e-3, the mallet), with the sampled
+surface points restricted to those facing the camera after the random rotation (``half``:
+normal . z < 0, self-occlusion ignored), plus N(0, 2 mm) point noise (``_noise``), plus the
+cloud centred on its own mean with N(0, 2 cm) jitter instead of the object's surface mean
+(``_jitter``). Prints the mean keypoint L1 (m) of every 50 batches (docs/accuracy.md).
 """
 
 import os
@@ -28,12 +28,13 @@ from so3pose.nn.vn_encoder import VNPointEncoder
 torch.set_num_threads(1)
 torch.manual_seed(0)
 view = os.environ.get("VIEW", "full")
+N_POINTS = int(os.environ.get("POINTS", 512))
 mesh = demo_objects()[int(sys.argv[1])]
 K = torch.tensor(object_keypoints(mesh, 8)["kp"], dtype=torch.float32)
 pts_np, face = trimesh.sample.sample_surface(mesh, 40000, seed=0)
 pts_all = torch.tensor(np.asarray(pts_np), dtype=torch.float32)
 nrm_all = torch.tensor(np.asarray(mesh.face_normals[face]), dtype=torch.float32)
-enc = VNPointEncoder(k=16, channels=(24, 48, 48), use_normals=False)
+enc = VNPointEncoder(k=min(16, N_POINTS), channels=(24, 48, 48), use_normals=False)
 e2i = E2ILayer(enc.out_channels, 64)
 head = EquivariantOffsetHead(64, enc.out_channels, 8, 128)
 params = list(enc.parameters()) + list(e2i.parameters()) + list(head.parameters())
@@ -41,7 +42,7 @@ opt = torch.optim.Adam(params, lr=1e-3)
 centre_ref = pts_all.mean(0)
 
 
-def batch(B: int = 8, N: int = 512) -> tuple[torch.Tensor, torch.Tensor]:
+def batch(B: int = 8, N: int = N_POINTS) -> tuple[torch.Tensor, torch.Tensor]:
     R = random_rotmat_torch(B)
     clouds, targets = [], []
     for b in range(B):
