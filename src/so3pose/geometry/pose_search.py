@@ -208,7 +208,7 @@ def search_pose(
     fine_iters: int = 15,
     seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, float]:
-    """Best pose over ICP runs started from many rotations about the first estimate's centre.
+    """Best pose over ICP runs started from many rotations about the observed object's centre.
 
     Args:
         model_obj: (P, 3) model points, object frame, metres (a few hundred suffice).
@@ -217,9 +217,10 @@ def search_pose(
         depth: optional (Hd, Wd) depth image in metres (0 = missing) for the free-space term;
             K: its (3, 3) intrinsics. Without them the score is the inlier fraction alone.
         n_hypotheses: starting rotations (the first estimate's included). The defaults
-            (256 hypotheses, 50 points until the ranking, 4 kept) scored 76.9 % ADD(-S)-0.1d
-            on 30 demo training renders against 67.5 % for (64, 150, 3), 70.1 % for
-            (512, 30, 6) and 75.2 % for (384, 50, 6), at 33 ms per object.
+            (256 hypotheses, 50 points until the ranking, 4 kept, centre depth 0.9) were
+            chosen on 30 demo training renders; the A/B numbers are in docs/accuracy.md ("The
+            model-based pose search"): 64 hypotheses were clearly worse, larger settings
+            within noise and 2-3x slower.
         coarse_iters: ICP iterations of every hypothesis before they are ranked.
         coarse_points: observed points (evenly subsampled) used until the ranking; the
             ranking's free-space term uses ``4 * coarse_points`` model points.
@@ -231,8 +232,7 @@ def search_pose(
             hypotheses whose centre is a few centimetres off still find their pairs.
         centre_depth: the hypotheses' object centre is the mean of the observed points moved
             away from the camera by ``centre_depth`` x the model's mean radius (mean distance
-            of the model points to their centroid). 0.9 was the best of 0.5 / 0.7 / 0.9 / 1.1
-            on 30 demo *training* renders (ADD(-S)-0.1d 60.7 / 63.2 / 67.5 / 65.8 %).
+            of the model points to their centroid).
         inlier_dist: distance under which an observed point counts as explained, metres.
         free_space_margin, free_space_weight: the free-space term (module docstring).
         seed: seed of the hypothesis rotations.
