@@ -6,6 +6,7 @@ Usage::
     python learn_crops.py train crops.npz STEPS [BATCH] [POINTS] # as run: 600 16 128
     ONLY=5 python learn_crops.py train crops.npz 300 16 128      # one class (the mallet)
     FGONLY=1 NONORM=1 ...                                        # object points only, no normals
+    SEGW=0 CONSTLR=1 ...              # no foreground loss, constant learning rate (learn_views)
 
 ``build``: for every visible instance of the train split, two crops of 256 depth points within
 1.15 x half the diameter (+3 cm) of the ground-truth centre plus N(0, 2 cm) noise, centred on
@@ -85,6 +86,9 @@ def train(cache: str, steps: int, B: int = 16, M: int = 128) -> None:
     mods = torch.nn.ModuleList([enc, e2i, head, seg])
     opt = torch.optim.Adam(mods.parameters(), lr=1e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    seg_weight = float(os.environ.get("SEGW", 0.1))
+    if os.environ.get("CONSTLR"):  # constant learning rate, as learn_views.py
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda _: 1.0)
     g = torch.Generator().manual_seed(0)
 
     def forward(ix: torch.Tensor, m: int):
@@ -113,7 +117,7 @@ def train(cache: str, steps: int, B: int = 16, M: int = 128) -> None:
         ix = n_val + torch.randint(0, len(P) - n_val, (B,), generator=g)
         l_kp, l_seg, _ = forward(ix, M)
         opt.zero_grad()
-        (l_kp + 0.1 * l_seg).backward()
+        (l_kp + seg_weight * l_seg).backward()
         opt.step()
         sched.step()
         hist.append((l_kp.item(), l_seg.item()))

@@ -1,12 +1,15 @@
 """What makes rotations hard to learn: partial views, noise, an unknown centre, few points?
 
-Usage: ``VIEW=full|half|half_noise|half_noise_jitter [POINTS=512] python learn_views.py OBJ_ID
+Usage: ``VIEW=full|half|half_noise|half_noise_jitter|raycast_noise_jitter [POINTS=512] python
+learn_views.py OBJ_ID
 STEPS`` (as run: 6 300, one thread; ``POINTS``: points per cloud). Like ``learn_one_object.py``
 (VN encoder (24, 48, 48) + strict head, batch 8, Adam 1e-3, the mallet), with the sampled
 surface points restricted to those facing the camera after the random rotation (``half``:
 normal . z < 0, self-occlusion ignored), plus N(0, 2 mm) point noise (``_noise``), plus the
 cloud centred on its own mean with N(0, 2 cm) jitter instead of the object's surface mean
-(``_jitter``). Prints the mean keypoint L1 (m) of every 50 batches (docs/accuracy.md).
+(``_jitter``); ``raycast``: the visible points of a ray-cast 240x320 depth image of the object
+0.5 m away (real self-occlusion, points on the pixel grid) instead of the facing surface
+samples. Prints the mean keypoint L1 (m) of every 50 batches (docs/accuracy.md).
 """
 
 import os
@@ -42,12 +45,31 @@ opt = torch.optim.Adam(params, lr=1e-3)
 centre_ref = pts_all.mean(0)
 
 
+CAM_K = np.array([[286.0, 0.0, 160.0], [0.0, 286.0, 120.0], [0.0, 0.0, 1.0]])  # demo 240x320
+_v, _u = np.mgrid[0:240, 0:320]
+RAYS = np.stack([(_u + 0.5 - 160.0) / 286.0, (_v + 0.5 - 120.0) / 286.0, np.ones(_u.shape)], -1)
+RAYS = RAYS.reshape(-1, 3)
+
+
+def raycast_view(R: np.ndarray, distance: float = 0.5) -> torch.Tensor:
+    """Visible surface points (camera frame minus the object's offset) of the mesh turned by R,
+    ray cast at the demo resolution from ``distance`` metres: real self-occlusion, pixel grid."""
+    posed = mesh.copy()
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, [0.0, 0.0, distance]
+    posed.apply_transform(T)
+    loc, _, _ = posed.ray.intersects_location(np.zeros_like(RAYS), RAYS, multiple_hits=False)
+    return torch.tensor(loc - [0.0, 0.0, distance], dtype=torch.float32)
+
+
 def batch(B: int = 8, N: int = N_POINTS) -> tuple[torch.Tensor, torch.Tensor]:
     R = random_rotmat_torch(B)
     clouds, targets = [], []
     for b in range(B):
         p = pts_all @ R[b].T
-        if view != "full":
+        if view.startswith("raycast"):
+            p = raycast_view(R[b].double().numpy())
+        elif view != "full":
             p = p[(nrm_all @ R[b].T)[:, 2] < 0]  # facing a camera looking along +z
         p = p[torch.randint(0, len(p), (N,))]
         if "noise" in view:
