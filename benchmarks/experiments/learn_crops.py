@@ -7,6 +7,7 @@ Usage::
     ONLY=5 python learn_crops.py train crops.npz 300 16 128      # one class (the mallet)
     FGONLY=1 NONORM=1 ...                                        # object points only, no normals
     SEGW=0 CONSTLR=1 ...              # no foreground loss, constant learning rate (learn_views)
+    VISMIN=0.95 ...                   # only instances at least 95 % visible
 
 ``build``: for every visible instance of the train split, two crops of 256 depth points within
 1.15 x half the diameter (+3 cm) of the ground-truth centre plus N(0, 2 cm) noise, centred on
@@ -43,7 +44,7 @@ def build(dataset: str, n_frames: int, out: str, M: int = 256, jitter: float = 0
     ids = sorted(info)
     kps = load_or_compute_keypoints(Path(dataset) / "models", ids, 8)
     rng = np.random.default_rng(0)
-    keys = ("P", "N", "FG", "T", "C")
+    keys = ("P", "N", "FG", "T", "C", "V")
     rows: dict[str, list] = {k: [] for k in keys}
     for i in range(min(n_frames, len(split))):
         f = split[i]
@@ -66,7 +67,8 @@ def build(dataset: str, n_frames: int, out: str, M: int = 256, jitter: float = 0
                 rows["FG"].append(inst.mask_visib.reshape(-1)[pix[sel]])
                 rows["T"].append((kc[:, None] - pts[sel][None]).astype(np.float32))
                 rows["C"].append(ids.index(inst.obj_id))
-    np.savez(out, **{k: np.stack(v) if k != "C" else np.array(v) for k, v in rows.items()})
+                rows["V"].append(inst.visib_fract)
+    np.savez(out, **{k: np.stack(v) if k not in "CV" else np.array(v) for k, v in rows.items()})
 
 
 def train(cache: str, steps: int, B: int = 16, M: int = 128) -> None:
@@ -75,6 +77,9 @@ def train(cache: str, steps: int, B: int = 16, M: int = 128) -> None:
     z = np.load(cache)
     P, Nn, FG, T, C = (torch.from_numpy(z[k]) for k in ("P", "N", "FG", "T", "C"))
     FG = FG.float()
+    if os.environ.get("VISMIN"):  # only crops of instances at least this visible
+        keep = torch.from_numpy(z["V"] >= float(os.environ["VISMIN"]))
+        P, Nn, FG, T, C = P[keep], Nn[keep], FG[keep], T[keep], C[keep]
     if os.environ.get("ONLY"):
         keep = torch.isin(C, torch.tensor([int(x) for x in os.environ["ONLY"].split(",")]))
         P, Nn, FG, T, C = P[keep], Nn[keep], FG[keep], T[keep], C[keep]

@@ -9,7 +9,9 @@ normal . z < 0, self-occlusion ignored), plus N(0, 2 mm) point noise (``_noise``
 cloud centred on its own mean with N(0, 2 cm) jitter instead of the object's surface mean
 (``_jitter``); ``raycast``: the visible points of a ray-cast 240x320 depth image of the object
 0.5 m away (real self-occlusion, points on the pixel grid) instead of the facing surface
-samples. Prints the mean keypoint L1 (m) of every 50 batches (docs/accuracy.md).
+samples. ``FIXED=1500``: draw the rotations from a fixed set of 1500 (a finite data set, as the
+rendered crops) instead of fresh ones. Prints the mean keypoint L1 (m) of every 50 batches
+(docs/accuracy.md).
 """
 
 import os
@@ -62,13 +64,28 @@ def raycast_view(R: np.ndarray, distance: float = 0.5) -> torch.Tensor:
     return torch.tensor(loc - [0.0, 0.0, distance], dtype=torch.float32)
 
 
+FIXED = int(os.environ.get("FIXED", 0))  # > 0: a fixed set of this many rotations, reused
+FIXED_R = random_rotmat_torch(FIXED) if FIXED else None
+FIXED_VIEWS: dict[int, torch.Tensor] = {}
+
+
 def batch(B: int = 8, N: int = N_POINTS) -> tuple[torch.Tensor, torch.Tensor]:
-    R = random_rotmat_torch(B)
+    if FIXED_R is not None:
+        pick = torch.randint(0, FIXED, (B,))
+        R = FIXED_R[pick]
+    else:
+        R = random_rotmat_torch(B)
     clouds, targets = [], []
     for b in range(B):
         p = pts_all @ R[b].T
         if view.startswith("raycast"):
-            p = raycast_view(R[b].double().numpy())
+            if FIXED_R is not None:
+                key = int(pick[b])
+                if key not in FIXED_VIEWS:
+                    FIXED_VIEWS[key] = raycast_view(R[b].double().numpy())
+                p = FIXED_VIEWS[key]
+            else:
+                p = raycast_view(R[b].double().numpy())
         elif view != "full":
             p = p[(nrm_all @ R[b].T)[:, 2] < 0]  # facing a camera looking along +z
         p = p[torch.randint(0, len(p), (N,))]
