@@ -9,7 +9,9 @@ normal . z < 0, self-occlusion ignored), plus N(0, 2 mm) point noise (``_noise``
 cloud centred on its own mean with N(0, 2 cm) jitter instead of the object's surface mean
 (``_jitter``); ``raycast``: the visible points of a ray-cast 240x320 depth image of the object
 0.5 m away (real self-occlusion, points on the pixel grid) instead of the facing surface
-samples. ``FIXED=1500``: draw the rotations from a fixed set of 1500 (a finite data set, as the
+samples (``DIST=range``: 0.35-0.8 m as the demo renders; ``CENTRE=origin``: jitter about the
+object frame's origin, as the crops, instead of the points' mean).
+``FIXED=1500``: draw the rotations from a fixed set of 1500 (a finite data set, as the
 rendered crops) instead of fresh ones. Prints the mean keypoint L1 (m) of every 50 batches
 (docs/accuracy.md).
 """
@@ -54,6 +56,8 @@ RAYS = RAYS.reshape(-1, 3)
 
 
 def raycast_view(R: np.ndarray, distance: float = 0.5) -> torch.Tensor:
+    if os.environ.get("DIST") == "range":  # the demo renders' 0.35-0.8 m
+        distance = float(np.random.default_rng().uniform(0.35, 0.8))
     """Visible surface points (camera frame minus the object's offset) of the mesh turned by R,
     ray cast at the demo resolution from ``distance`` metres: real self-occlusion, pixel grid."""
     posed = mesh.copy()
@@ -94,7 +98,8 @@ def batch(B: int = 8, N: int = N_POINTS) -> tuple[torch.Tensor, torch.Tensor]:
         tgt = p[None] - (K @ R[b].T)[:, None]
         centre = centre_ref @ R[b].T
         if "jitter" in view:
-            centre = p.mean(0) + 0.02 * torch.randn(3)
+            base = torch.zeros(3) if os.environ.get("CENTRE") == "origin" else p.mean(0)
+            centre = base + 0.02 * torch.randn(3)  # origin: the object frame's origin
         clouds.append(p - centre)
         targets.append(tgt)
     return torch.stack(clouds), torch.stack(targets)
