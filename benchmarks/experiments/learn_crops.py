@@ -3,6 +3,7 @@
 Usage::
 
     python learn_crops.py build DATASET N_FRAMES crops.npz     # as run: ds2 2000
+    CROP_POINTS=1024 python learn_crops.py build ...           # denser crops
     python learn_crops.py train crops.npz STEPS [BATCH] [POINTS] # as run: 600 16 128
     ONLY=5 python learn_crops.py train crops.npz 300 16 128      # one class (the mallet)
     FGONLY=1 NONORM=1 ...                                        # object points only, no normals
@@ -39,6 +40,7 @@ from so3pose.nn.vn_encoder import VNPointEncoder
 
 
 def build(dataset: str, n_frames: int, out: str, M: int = 256, jitter: float = 0.02) -> None:
+    M = int(os.environ.get("CROP_POINTS", M))  # points stored per crop
     split = BopSplit(dataset, "train")
     info = bop.load_models_info(Path(dataset) / "models" / "models_info.json")
     ids = sorted(info)

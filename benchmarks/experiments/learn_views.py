@@ -11,6 +11,8 @@ cloud centred on its own mean with N(0, 2 cm) jitter instead of the object's sur
 0.5 m away (real self-occlusion, points on the pixel grid) instead of the facing surface
 samples (``DIST=range``: 0.35-0.8 m as the demo renders; ``CENTRE=origin``: jitter about the
 object frame's origin, as the crops, instead of the points' mean).
+``CROPS=crops.npz``: the object points of the rendered crops of
+``learn_crops.py build`` instead (same model and loop: tells the data from the script).
 ``FIXED=1500``: draw the rotations from a fixed set of 1500 (a finite data set, as the
 rendered crops) instead of fresh ones. Prints the mean keypoint L1 (m) of every 50 batches
 (docs/accuracy.md).
@@ -73,7 +75,28 @@ FIXED_R = random_rotmat_torch(FIXED) if FIXED else None
 FIXED_VIEWS: dict[int, torch.Tensor] = {}
 
 
+CROPS = os.environ.get("CROPS")  # a learn_crops.py cache: train on its crops of OBJ_ID instead
+if CROPS:
+    _z = np.load(CROPS)
+    _keep = _z["C"] == sorted(demo_objects()).index(int(sys.argv[1]))
+    CROP_P = torch.from_numpy(_z["P"][_keep])  # (n, 256, 3), centred on the noisy centre
+    CROP_FG = torch.from_numpy(_z["FG"][_keep]).float()
+    CROP_T = torch.from_numpy(_z["T"][_keep][:, :8])  # (n, 8, 256, 3): keypoint - point
+
+
+def crop_batch(B: int, N: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Object points of B rendered crops and their targets ``p - kp`` (as :func:`batch`)."""
+    ix = torch.randint(0, len(CROP_P), (B,))
+    sub = torch.multinomial(CROP_FG[ix] + 1e-6, N, replacement=True)
+    b = torch.arange(B)[:, None]
+    p = CROP_P[ix][b, sub]
+    tgt = -CROP_T[ix][b[:, :, None], torch.arange(8)[None, :, None], sub[:, None]]
+    return p, tgt
+
+
 def batch(B: int = 8, N: int = N_POINTS) -> tuple[torch.Tensor, torch.Tensor]:
+    if CROPS:
+        return crop_batch(B, N)
     if FIXED_R is not None:
         pick = torch.randint(0, FIXED, (B,))
         R = FIXED_R[pick]
