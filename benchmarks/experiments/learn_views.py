@@ -35,7 +35,7 @@ from so3pose.nn.knn import knn_indices
 from so3pose.nn.vn_encoder import VNPointEncoder
 
 torch.set_num_threads(1)
-torch.manual_seed(0)
+torch.manual_seed(int(os.environ.get("SEED", 0)))  # SEED: repeat a setting
 view = os.environ.get("VIEW", "full")
 N_POINTS = int(os.environ.get("POINTS", 512))
 mesh = demo_objects()[int(sys.argv[1])]
