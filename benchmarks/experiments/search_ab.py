@@ -22,7 +22,7 @@ from so3pose import Estimator
 from so3pose.data.bop_images import BopSplit
 from so3pose.geometry.camera import backproject_pixels
 from so3pose.geometry.icp import icp
-from so3pose.geometry.pose_search import search_pose
+from so3pose.geometry.pose_search import even_subset, search_pose
 from so3pose.metrics import add_s
 from so3pose.pose import labels_from_logits, poses_for_batch
 
@@ -61,7 +61,7 @@ def main() -> None:
                 continue
             c = next(k for k, v in est.cls_to_obj.items() if v == obj)
             obs = dense[dense_lab == c]
-            obs = obs[np.linspace(0, len(obs) - 1, min(len(obs), 150)).round().astype(int)]
+            obs = even_subset(obs, 150)
             mp = est.model_points[obj]
             g = gt[obj]
 

@@ -83,13 +83,6 @@ def dense_labels(
     return dense, lab
 
 
-def _even_subset(x: np.ndarray, n: int) -> np.ndarray:
-    """At most ``n`` rows of ``x``, evenly strided (deterministic)."""
-    if len(x) <= n:
-        return x
-    return x[np.linspace(0, len(x) - 1, n).round().astype(np.int64)]
-
-
 class PoseHypothesis(NamedTuple):
     """One estimated object pose, ``x_cam = R @ x_obj + t``; unpacks as (obj_id, R, t, score).
 
@@ -318,36 +311,25 @@ def poses_from_outputs(
     for i, c in enumerate(sel):
         obj_id = int(cls_to_obj[c])
         R_i, t_i = R_np[i], t_np[i]
-        if search and model_points is not None and obj_id in model_points:
-            from so3pose.geometry.pose_search import search_pose
-
-            if dense is not None:
-                obs = dense[0][dense[1] == c]
-            else:
-                obs = pts[idx[i][mask[i]]].detach().cpu().double().numpy()
-            obs = obs[np.isfinite(obs).all(axis=1)]
+        if (icp or search) and model_points is not None and obj_id in model_points:
             mpts = np.asarray(model_points[obj_id], dtype=np.float64)
-            R_i, t_i, _ = search_pose(
-                _even_subset(mpts, SEARCH_MODEL), _even_subset(obs, SEARCH_OBSERVED), R_i, t_i,
-                dmap, Kd, max_corr_dist=icp_max_corr_dist,
-            )  # fmt: skip
-            R_i, t_i, _ = icp_refine(
-                mpts, _even_subset(obs, 2 * SEARCH_OBSERVED), R_i, t_i,
-                max_iters=icp_max_iters, max_corr_dist=icp_max_corr_dist,
-                direction="observed_to_model",
-            )  # fmt: skip
-        elif icp and model_points is not None and obj_id in model_points:
-            obs = pts[idx[i][mask[i]]].detach().cpu().numpy().astype(np.float64)
+            if search and dense is not None:
+                obs = dense[0][dense[1] == c]  # labelled depth pixels
+            else:
+                obs = pts[idx[i][mask[i]]].detach().cpu().double().numpy()  # segmented points
             obs = obs[np.isfinite(obs).all(axis=1)]
+            if search:
+                from so3pose.geometry.pose_search import even_subset, search_pose
+
+                R_i, t_i, _ = search_pose(
+                    even_subset(mpts, SEARCH_MODEL), even_subset(obs, SEARCH_OBSERVED), R_i,
+                    t_i, dmap, Kd, max_corr_dist=icp_max_corr_dist,
+                )  # fmt: skip
+                obs = even_subset(obs, 2 * SEARCH_OBSERVED)
             R_i, t_i, _ = icp_refine(
-                np.asarray(model_points[obj_id], dtype=np.float64),
-                obs,
-                R_i,
-                t_i,
-                max_iters=icp_max_iters,
-                max_corr_dist=icp_max_corr_dist,
+                mpts, obs, R_i, t_i, max_iters=icp_max_iters, max_corr_dist=icp_max_corr_dist,
                 direction="observed_to_model",
-            )
+            )  # fmt: skip
         out.append(PoseHypothesis(obj_id, np.array(R_i), np.array(t_i), float(score_np[i])))
     return out
 

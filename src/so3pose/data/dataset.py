@@ -239,17 +239,12 @@ def collate(samples: list[dict[str, Any] | None]) -> dict[str, Any]:
     if not kept:
         batch["gt"] = []
         return batch
-    for key in STACKED:
+    optional = [k for k in OPTIONAL_STACKED if all(k in s for s in kept)]
+    for key in (*STACKED, *optional):
         shapes = {tuple(s[key].shape) for s in kept}
         if len(shapes) != 1:
             raise So3poseError(f"cannot batch samples with different {key} shapes: {shapes}")
         batch[key] = torch.stack([s[key] for s in kept])
-    for key in OPTIONAL_STACKED:
-        if all(key in s for s in kept):
-            shapes = {tuple(s[key].shape) for s in kept}
-            if len(shapes) != 1:
-                raise So3poseError(f"cannot batch samples with different {key} shapes: {shapes}")
-            batch[key] = torch.stack([s[key] for s in kept])
     batch["scene_id"] = torch.tensor([s["scene_id"] for s in kept], dtype=torch.int64)
     batch["im_id"] = torch.tensor([s["im_id"] for s in kept], dtype=torch.int64)
     batch["gt"] = [s["gt"] for s in kept]

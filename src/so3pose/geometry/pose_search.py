@@ -39,7 +39,14 @@ from so3pose.geometry.fitting import fit_rigid
 from so3pose.geometry.icp import icp
 from so3pose.geometry.rotations import random_rotmat
 
-__all__ = ["NearestGrid", "free_space_violation", "pose_score", "search_pose"]
+__all__ = ["NearestGrid", "even_subset", "free_space_violation", "pose_score", "search_pose"]
+
+
+def even_subset(x: np.ndarray, n: int) -> np.ndarray:
+    """At most ``n`` rows of ``x``, evenly strided (deterministic; all if ``len(x) <= n``)."""
+    if len(x) <= n:
+        return x
+    return x[np.linspace(0, len(x) - 1, n).round().astype(np.int64)]
 
 
 def _hypothesis_rotations(n: int, seed: int) -> np.ndarray:
@@ -256,7 +263,6 @@ def search_pose(
     Kmat = None if K is None else np.asarray(K, dtype=np.float64)
     if len(obs) < 3 or len(model) < 3:
         return R0.copy(), t0.copy(), float("-inf")
-    n_obs = len(obs)
     tree = cKDTree(model)
     widest = float(max(coarse_corr_dist, max_corr_dist))
     grid = _grid_for(model, widest)
@@ -269,13 +275,11 @@ def search_pose(
     c_cam = mean_obs + centre_depth * radius * mean_obs / max(np.linalg.norm(mean_obs), 1e-9)
     R = R0[None] @ _hypothesis_rotations(n_hypotheses, seed)
     t = c_cam[None] - R @ centroid
-    few = obs[np.linspace(0, n_obs - 1, min(n_obs, coarse_points)).round().astype(np.int64)]
+    few = even_subset(obs, coarse_points)
     for dist in np.linspace(widest, max_corr_dist, coarse_iters):
         R, t = _batched_icp(grid, model, few, R, t, 1, float(dist))
     args = (dmap, Kmat, inlier_dist, free_space_margin, free_space_weight)
-    sparse_model = model[np.linspace(0, len(model) - 1, min(len(model), 4 * coarse_points))
-                         .round().astype(np.int64)]  # fmt: skip
-    score = pose_score(tree, sparse_model, few, R, t, *args)
+    score = pose_score(tree, even_subset(model, 4 * coarse_points), few, R, t, *args)
     best = np.argsort(-score, kind="stable")[: min(keep, len(R))]
     R_c = np.concatenate([R0[None], R[best]])  # the first estimate competes too
     t_c = np.concatenate([t0[None], t[best]])
