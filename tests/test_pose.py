@@ -7,6 +7,7 @@ import torch
 from so3pose.errors import So3poseError
 from so3pose.geometry import geodesic_angle, random_rotmat
 from so3pose.pose import (
+    DENSE_LABEL_DIST,
     PoseHypothesis,
     dense_labels,
     keypoint_models,
@@ -317,12 +318,15 @@ def test_dense_labels_match_brute_force():
     from so3pose.geometry.camera import backproject_depth
 
     dense_ref, _ = backproject_depth(depth, K)
-    pts = dense_ref[rng.choice(len(dense_ref), 40, replace=False)] + rng.normal(0, 0.005, (40, 3))
+    left = np.flatnonzero(dense_ref[:, 0] < -0.05)  # labelled points on the left only
+    pts = dense_ref[rng.choice(left, 40, replace=False)] + rng.normal(0, 0.005, (40, 3))
     labels = rng.integers(0, 3, 40)
     dense, lab = dense_labels(pts, labels, depth, K)
     np.testing.assert_allclose(dense, dense_ref)
     d = np.linalg.norm(dense[:, None] - pts[None], axis=-1)
-    want = np.where(d.min(1) <= 0.015, labels[d.argmin(1)], 0)
+    far = d.min(1) > DENSE_LABEL_DIST
+    assert far.sum() > 50 and (~far).sum() > 50  # both cases are exercised
+    want = np.where(far, 0, labels[d.argmin(1)])
     np.testing.assert_array_equal(lab, want)
 
 

@@ -2,7 +2,8 @@
 
 Usage (settings from environment variables, defaults = the library defaults)::
 
-    DS=/path/to/demo/data SPLIT=train S0=0 NH=256 CP=50 KEEP=4 CD=0.05 CI=6 FSW=1 DEPTH=0.9 \\
+    DS=/path/to/demo/data SPLIT=train S0=0 NH=1024 CP=30 CI=4 MID=48 MI=4 MP=100 KEEP=4 \\
+        CD=0.05 FSW=1 DEPTH=0.9 DLD=0.04 \\
         python benchmarks/experiments/search_ab.py CHECKPOINT 30
 
 Prints ADD(-S)-0.1d (percent, one estimate per object, scored on the checkpoint's 4000 surface
@@ -37,10 +38,11 @@ def main() -> None:
     est = Estimator.from_checkpoint(sys.argv[1], device="cpu")
     n, s0 = int(sys.argv[2]), int(env("S0", 0))
     split = BopSplit(os.environ.get("DS", "so3pose_demo/data"), os.environ.get("SPLIT", "test"))
-    settings = dict(n_hypotheses=int(env("NH", 256)), coarse_points=int(env("CP", 50)),
+    settings = dict(n_hypotheses=int(env("NH", 1024)), coarse_points=int(env("CP", 30)),
                     keep=int(env("KEEP", 4)), coarse_corr_dist=env("CD", 0.05),
-                    coarse_iters=int(env("CI", 6)), free_space_weight=env("FSW", 1.0),
-                    centre_depth=env("DEPTH", 0.9))  # fmt: skip
+                    coarse_iters=int(env("CI", 4)), free_space_weight=env("FSW", 1.0),
+                    centre_depth=env("DEPTH", 0.9), mid_keep=int(env("MID", 48)),
+                    mid_iters=int(env("MI", 4)), mid_points=int(env("MP", 100)))  # fmt: skip
     sym = set(est.symmetric_ids)
     ok: dict[str, list[bool]] = {"network": [], "icp": [], "search": []}
     times = []
@@ -54,7 +56,7 @@ def main() -> None:
         pix = np.flatnonzero(f.depth.reshape(-1) > 0)
         dense = backproject_pixels(f.depth, f.K, pix)
         d, j = cKDTree(pts).query(dense, k=1)
-        dense_lab = np.where(d < 0.015, labels[j], 0)
+        dense_lab = np.where(d < env("DLD", 0.04), labels[j], 0)
         gt = {x.obj_id: x for x in f.instances}
         for obj, R, t, _ in poses:
             if obj not in gt:
@@ -71,7 +73,7 @@ def main() -> None:
             ok["network"].append(good(R, t))
             ok["icp"].append(good(*icp(mp, obs, R, t)[:2]))
             t0 = time.perf_counter()
-            R_s, t_s, _ = search_pose(mp[:: max(1, len(mp) // 500)], obs, R, t, f.depth, f.K,
+            R_s, t_s, _ = search_pose(even_subset(mp, 500), obs, R, t, f.depth, f.K,
                                       **settings)  # fmt: skip
             times.append(time.perf_counter() - t0)
             ok["search"].append(good(R_s, t_s))

@@ -47,8 +47,11 @@ point votes for all K + 1 keypoints) and its score is low when its votes disagre
 absent objects give extra low-score estimates, which the ADD and BOP protocols ignore."""
 
 
-DENSE_LABEL_DIST = 0.015
-"""A depth pixel takes the label of the nearest sampled point if it is this close (m)."""
+DENSE_LABEL_DIST = 0.04
+"""A depth pixel takes the label of the nearest sampled point if it is this close (m). About
+twice the spacing of the network's 1024 points over a 240x320 demo frame at 0.6-0.8 m (1.5-2 cm):
+at 1.5 cm, a quarter of the object pixels stayed unlabelled, most at the object's borders and
+thin parts (0.77 recall, 0.98 precision on 15 demo test frames; 4 cm: 0.95 and 0.98)."""
 SEARCH_OBSERVED = 150
 """Observed points per object given to the pose search (evenly subsampled)."""
 SEARCH_MODEL = 500

@@ -10,16 +10,19 @@ estimated object centre and keeps the pose that best explains the depth image:
    (seeded, the same for every call) about a centre estimated from the observed points (their
    mean, pushed away from the camera by about the object's radius), plus the first estimate
    itself;
-2. a few coarse ICP iterations of all hypotheses at once (one grid lookup per iteration for all
-   of them, :class:`NearestGrid`; pairs observed point -> nearest model point, as the default
-   ICP direction; the pair distance shrinks from ``coarse_corr_dist`` to ``max_corr_dist``);
+2. a few coarse ICP iterations of all hypotheses at once on a few observed points (one grid
+   lookup per iteration for all of them, :class:`NearestGrid`; pairs observed point -> nearest
+   model point, as the default ICP direction; the pair distance shrinks from
+   ``coarse_corr_dist`` to ``max_corr_dist``);
 3. score of a pose = fraction of observed points within ``inlier_dist`` of the posed model minus
    ``free_space_weight`` x the *free-space violation*: the fraction of posed model points that
    project onto a valid depth pixel lying more than ``free_space_margin`` *behind* them (the
    camera sees through where the model would be). The second term tells the visible side of an
    object from its hidden side, which the point distances alone cannot;
-4. more ICP iterations of the ``keep`` best hypotheses (and of the first estimate), re-scored;
-   the best pose wins and gets a last exact ICP (KD-tree pairs).
+4. a cascade: the ``mid_keep`` best get ``mid_iters`` ICP iterations on ``mid_points`` points
+   and are re-scored; the ``keep`` best of those (and the first estimate) get ``fine_iters``
+   iterations on all observed points, re-scored; the best pose wins and gets a last exact ICP
+   (KD-tree pairs).
 
 It uses the object model and the depth image, not the network: in results it must be reported as
 its own refinement step (``--search``), next to the network's poses and plain ICP.
@@ -202,9 +205,9 @@ def search_pose(
     t_init: Any,
     depth: Any = None,
     K: Any = None,
-    n_hypotheses: int = 256,
-    coarse_iters: int = 6,
-    coarse_points: int = 50,
+    n_hypotheses: int = 1024,
+    coarse_iters: int = 4,
+    coarse_points: int = 30,
     keep: int = 4,
     max_corr_dist: float = 0.02,
     coarse_corr_dist: float = 0.05,
@@ -213,6 +216,9 @@ def search_pose(
     free_space_margin: float = 0.015,
     free_space_weight: float = 1.0,
     fine_iters: int = 15,
+    mid_keep: int = 48,
+    mid_iters: int = 4,
+    mid_points: int = 100,
     seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Best pose over ICP runs started from many rotations about the observed object's centre.
@@ -224,15 +230,14 @@ def search_pose(
         depth: optional (Hd, Wd) depth image in metres (0 = missing) for the free-space term;
             K: its (3, 3) intrinsics. Without them the score is the inlier fraction alone.
         n_hypotheses: starting rotations (the first estimate's included). The defaults
-            (256 hypotheses, 50 points until the ranking, 4 kept, centre depth 0.9) were
-            chosen on 30 demo training renders; the A/B numbers are in docs/accuracy.md ("The
-            model-based pose search"): 64 hypotheses were clearly worse, larger settings
-            within noise and 2-3x slower.
+            (1024 hypotheses on 30 points, 48 then 4 kept, centre depth 0.9) were chosen on
+            80 demo training renders; the A/B numbers are in docs/accuracy.md ("The
+            model-based pose search").
         coarse_iters: ICP iterations of every hypothesis before they are ranked.
         coarse_points: observed points (evenly subsampled) used until the ranking; the
             ranking's free-space term uses ``4 * coarse_points`` model points.
-        keep: hypotheses refined further (``fine_iters`` ICP iterations, with the first
-            estimate) after the ranking.
+        keep: hypotheses refined further (``fine_iters`` ICP iterations on all observed
+            points, with the first estimate) after the ranking.
         max_corr_dist: ICP pair rejection distance, metres.
         coarse_corr_dist: pair rejection distance of the first coarse iteration (metres); it
             shrinks linearly to ``max_corr_dist`` over the coarse iterations, so that
@@ -242,6 +247,10 @@ def search_pose(
             of the model points to their centroid).
         inlier_dist: distance under which an observed point counts as explained, metres.
         free_space_margin, free_space_weight: the free-space term (module docstring).
+        fine_iters: ICP iterations of the ``keep`` best (and of the exact last ICP).
+        mid_keep: hypotheses kept after the coarse ranking for ``mid_iters`` ICP iterations
+            on ``mid_points`` observed points and a second ranking (0: no middle stage).
+        mid_iters, mid_points: see ``mid_keep``.
         seed: seed of the hypothesis rotations.
 
     Returns:
@@ -280,6 +289,12 @@ def search_pose(
         R, t = _batched_icp(grid, model, few, R, t, 1, float(dist))
     args = (dmap, Kmat, inlier_dist, free_space_margin, free_space_weight)
     score = pose_score(tree, even_subset(model, 4 * coarse_points), few, R, t, *args)
+    if 0 < mid_keep < len(R):
+        mid = np.argsort(-score, kind="stable")[:mid_keep]
+        R, t = R[mid], t[mid]
+        some = even_subset(obs, mid_points)
+        R, t = _batched_icp(grid, model, some, R, t, mid_iters, max_corr_dist)
+        score = pose_score(tree, even_subset(model, 4 * mid_points), some, R, t, *args)
     best = np.argsort(-score, kind="stable")[: min(keep, len(R))]
     R_c = np.concatenate([R0[None], R[best]])  # the first estimate competes too
     t_c = np.concatenate([t0[None], t[best]])
