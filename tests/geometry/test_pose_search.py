@@ -52,7 +52,12 @@ def test_free_space_violation_counts_model_points_the_camera_sees_through():
     np.testing.assert_allclose(free_space_violation(pts, R, t, depth, K), [0.0, 0.0, 0.0])
 
 
-def test_search_recovers_a_pose_that_plain_icp_does_not():
+@pytest.mark.parametrize(
+    "settings",
+    [{}, {"mid_keep": 0, "n_hypotheses": 256, "coarse_points": 50, "coarse_iters": 6}],
+    ids=["defaults", "no_middle_stage"],
+)
+def test_search_recovers_a_pose_that_plain_icp_does_not(settings):
     mesh = _mesh()
     R_gt, t_gt = _pose()
     depth, visible = _depth_of(mesh, R_gt, t_gt)
@@ -66,7 +71,7 @@ def test_search_recovers_a_pose_that_plain_icp_does_not():
     t0 = R_gt @ c + t_gt - R0 @ c
     R_icp, _, _ = icp(model, obs, R0, t0)
     assert np.rad2deg(geodesic_angle(R_icp, R_gt)) > 30  # local ICP stays in the wrong basin
-    R, t, score = search_pose(model, obs, R0, t0, depth, K)
+    R, t, score = search_pose(model, obs, R0, t0, depth, K, **settings)
     assert np.rad2deg(geodesic_angle(R, R_gt)) < 3
     assert np.linalg.norm(t - t_gt) < 0.003
     assert 0.8 < score <= 1.0
