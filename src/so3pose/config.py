@@ -61,6 +61,9 @@ class TrainConfig:
     device: str = "auto"
     workers: int = 2
     seed: int = 0
+    init: str | None = None
+    """Start from the weights of this checkpoint (a run folder or a ``.pt``; fine-tuning): same
+    model config, objects and keypoints. Optimizer, schedule and step start afresh."""
     augment: bool = True
     amp: bool = True
     """Mixed precision on CUDA (ignored on CPU)."""

@@ -116,3 +116,26 @@ def test_all_frames_unusable_is_one_line_error(tiny_dataset, tmp_path, capsys):
     assert main(train_argv(data, tmp_path / "r", "--epochs", "1")) == 2
     err = capsys.readouterr().err.strip().splitlines()  # the progress bar, then the error
     assert err[-1].startswith("so3pose train: error:") and "no usable training frame" in err[-1]
+
+
+def test_init_starts_from_the_weights_of_another_run(trained_run, tiny_dataset, tmp_path):
+    out = tmp_path / "finetune"
+    argv = train_argv(tiny_dataset, out, "--steps", "1", "--init", str(trained_run),
+                      "--lr-min", "1e-30", "--lr-max", "1e-30")  # fmt: skip
+    assert main(argv) == 0
+    src = torch.load(RunPaths(trained_run).last, weights_only=True)["model"]
+    got = torch.load(RunPaths(out).last, weights_only=True)
+    assert got["step"] == 1  # a new run: its own step count
+    weights = [k for k in src if "running_" not in k and "num_batches" not in k]  # no BN stats
+    assert len(weights) > 20
+    for k in weights:  # a 1e-30 learning rate: the loaded weights, unchanged
+        torch.testing.assert_close(got["model"][k], src[k], rtol=0, atol=1e-20)
+    assert any(r["kind"] == "init" for r in read_jsonl(RunPaths(out).log))
+
+
+def test_init_with_other_objects_is_one_line_error(trained_run, tiny_dataset, tmp_path, capsys):
+    argv = train_argv(tiny_dataset, tmp_path / "other", "--steps", "1", "--init",
+                      str(trained_run), "--obj-ids", "1,2")  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--init" in err

@@ -61,6 +61,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--resume", action="store_true", help="continue the run in --out from its last checkpoint"
     )
     parser.add_argument(
+        "--init",
+        default=None,
+        metavar="RUN_OR_PT",
+        help="start from these weights (same model, objects and keypoints; fine-tuning)",
+    )
+    parser.add_argument(
         "--obj-ids",
         default=None,
         metavar="IDS",
@@ -146,6 +152,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         device=args.device,
         workers=args.workers,
         seed=args.seed,
+        init=args.init,
         augment=not args.no_augment,
         amp=not args.no_amp,
         ckpt_every=args.ckpt_every,

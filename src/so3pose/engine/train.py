@@ -121,6 +121,8 @@ class Trainer:
         self.logger = JsonlLogger(self.paths.log, enabled=info.is_main)
         if resume:
             self._resume()  # before config.json is rewritten: a mismatch leaves the run intact
+        elif cfg.init is not None:
+            self._init_weights(cfg.init)
         if info.is_main:
             write_run_config(cfg, self.run_info, self.model_config)
         self.net: nn.Module = LossModule(self.model)
@@ -173,6 +175,32 @@ class Trainer:
         if self.epoch_step >= self.steps_per_epoch:
             self.epoch, self.epoch_step = self.epoch + 1, 0
         self.logger.log("resume", step=self.step, epoch=self.epoch, epoch_step=self.epoch_step)
+
+    def _init_weights(self, source: str) -> None:
+        """Load the weights of ``source`` (``--init``): model config, object ids and keypoints
+        must be those of this run, or the offsets it learned would point at other keypoints."""
+        import numpy as np
+
+        from so3pose.estimator import resolve_checkpoint
+        from so3pose.keypoints import keypoints_with_centre
+
+        try:
+            src = resolve_checkpoint(source)
+            ckpt = load_checkpoint(src, expected_model_config=self.model_config)
+        except So3poseError as e:
+            raise So3poseError(f"--init: {e}") from None
+        own_ids = [int(i) for i in self.run_info.obj_ids]
+        if [int(i) for i in ckpt.get("obj_ids", [])] != own_ids:
+            raise So3poseError(
+                f"--init {src}: trained on objects {ckpt.get('obj_ids')}, this run has {own_ids}"
+            )
+        for i in own_ids:
+            kp = ckpt.get("keypoints", {}).get(str(i))
+            want = keypoints_with_centre(self.run_info.keypoints[i])
+            if kp is None or not np.allclose(np.asarray(kp), want, atol=1e-6):
+                raise So3poseError(f"--init {src}: the keypoints of object {i} differ from this run's")
+        load_model_state(self.model, ckpt, str(src))
+        self.logger.log("init", source=str(src), step=ckpt.get("step"))
 
     def save(self, path) -> None:
         if not self.info.is_main:
