@@ -198,7 +198,7 @@ class Trainer:
             kp = ckpt.get("keypoints", {}).get(str(i))
             want = keypoints_with_centre(self.run_info.keypoints[i])
             if kp is None or not np.allclose(np.asarray(kp), want, atol=1e-6):
-                raise So3poseError(f"--init {src}: the keypoints of object {i} differ from this run's")
+                raise So3poseError(f"--init {src}: keypoints of object {i} differ from this run's")
         load_model_state(self.model, ckpt, str(src))
         self.logger.log("init", source=str(src), step=ckpt.get("step"))
 
