@@ -139,3 +139,19 @@ def test_init_with_other_objects_is_one_line_error(trained_run, tiny_dataset, tm
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--init" in err
+
+
+def test_init_takes_over_the_checkpoints_keypoints(trained_run, tiny_dataset, tmp_path):
+    ckpt = torch.load(RunPaths(trained_run).last, weights_only=True)
+    for k in ckpt["keypoints"]:  # as if computed from an earlier version of the mesh
+        ckpt["keypoints"][k] = ckpt["keypoints"][k] + 0.01
+    src = tmp_path / "shifted.pt"
+    torch.save(ckpt, src)
+    out = tmp_path / "finetune"
+    assert main(train_argv(tiny_dataset, out, "--steps", "1", "--init", str(src))) == 0
+    got = torch.load(RunPaths(out).last, weights_only=True)
+    cache = json.loads(RunPaths(out).keypoints.read_text())["objects"]
+    for k, want in ckpt["keypoints"].items():
+        torch.testing.assert_close(got["keypoints"][k], want)
+        entry = cache[k][str(want.shape[0] - 1)]
+        np.testing.assert_allclose(entry["kp"] + [entry["ctr"]], want.numpy())

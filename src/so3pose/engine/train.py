@@ -90,8 +90,14 @@ class Trainer:
         self.run_info = prepare_run(cfg, resume, info)
         torch.manual_seed(cfg.seed)
         overrides = {"n_objects": len(self.run_info.obj_ids), **overrides}
+        init_ckpt = None if cfg.init is None else self._init_checkpoint(cfg.init)
         try:
-            self.model = build_model(cfg.model, **overrides).to(info.device)
+            if init_ckpt is not None:  # the architecture of the weights we start from
+                from so3pose.models import build_model_from_config
+
+                self.model = build_model_from_config(init_ckpt["model_config"]).to(info.device)
+            else:
+                self.model = build_model(cfg.model, **overrides).to(info.device)
         except (TypeError, ValueError) as e:
             raise So3poseError(f"--model {cfg.model} with overrides {overrides}: {e}") from None
         self.model_config = model_config_dict(self.model)
@@ -121,8 +127,9 @@ class Trainer:
         self.logger = JsonlLogger(self.paths.log, enabled=info.is_main)
         if resume:
             self._resume()  # before config.json is rewritten: a mismatch leaves the run intact
-        elif cfg.init is not None:
-            self._init_weights(cfg.init)
+        elif init_ckpt is not None:
+            load_model_state(self.model, init_ckpt, str(cfg.init))
+            self.logger.log("init", source=str(cfg.init), step=init_ckpt.get("step"))
         if info.is_main:
             write_run_config(cfg, self.run_info, self.model_config)
         self.net: nn.Module = LossModule(self.model)
@@ -176,31 +183,47 @@ class Trainer:
             self.epoch, self.epoch_step = self.epoch + 1, 0
         self.logger.log("resume", step=self.step, epoch=self.epoch, epoch_step=self.epoch_step)
 
-    def _init_weights(self, source: str) -> None:
-        """Load the weights of ``source`` (``--init``): model config, object ids and keypoints
-        must be those of this run, or the offsets it learned would point at other keypoints."""
+    def _init_checkpoint(self, source: str) -> dict[str, Any]:
+        """The checkpoint of ``--init``, checked: same model name and object ids as this run.
+
+        The run's model is built from its config (``--model-arg`` overrides are not applied)
+        and the run takes over its keypoints (the offsets it learned point at them; keypoints
+        computed from a re-exported mesh may differ): ``run_info.keypoints`` and the run's
+        keypoint cache are overwritten with them before the training targets are built.
+        """
+        import json
+
         import numpy as np
 
         from so3pose.estimator import resolve_checkpoint
-        from so3pose.keypoints import keypoints_with_centre
 
         try:
             src = resolve_checkpoint(source)
-            ckpt = load_checkpoint(src, expected_model_config=self.model_config)
+            ckpt = load_checkpoint(src)
         except So3poseError as e:
             raise So3poseError(f"--init: {e}") from None
+        name = ckpt.get("model_config", {}).get("name", ckpt.get("model_name"))
+        if name != self.cfg.model:
+            raise So3poseError(f"--init {src}: a {name!r} model; this run trains {self.cfg.model}")
         own_ids = [int(i) for i in self.run_info.obj_ids]
         if [int(i) for i in ckpt.get("obj_ids", [])] != own_ids:
             raise So3poseError(
                 f"--init {src}: trained on objects {ckpt.get('obj_ids')}, this run has {own_ids}"
             )
-        for i in own_ids:
-            kp = ckpt.get("keypoints", {}).get(str(i))
-            want = keypoints_with_centre(self.run_info.keypoints[i])
-            if kp is None or not np.allclose(np.asarray(kp), want, atol=1e-6):
-                raise So3poseError(f"--init {src}: keypoints of object {i} differ from this run's")
-        load_model_state(self.model, ckpt, str(src))
-        self.logger.log("init", source=str(src), step=ckpt.get("step"))
+        kps = {i: np.asarray(ckpt["keypoints"][str(i)], dtype=np.float64) for i in own_ids}
+        if any(k.shape != (self.cfg.n_keypoints + 1, 3) for k in kps.values()):
+            raise So3poseError(f"--init {src}: not {self.cfg.n_keypoints} keypoints per object")
+        for i, k in kps.items():
+            self.run_info.keypoints[i] = {"kp": k[:-1], "ctr": k[-1]}
+        if self.info.is_main and self.paths.keypoints.is_file():
+            cache = json.loads(self.paths.keypoints.read_text())
+            for i, k in kps.items():
+                entry = cache["objects"][str(i)][str(self.cfg.n_keypoints)]
+                entry.update(kp=k[:-1].tolist(), ctr=k[-1].tolist(), source=str(src))
+            tmp = self.paths.keypoints.with_name(self.paths.keypoints.name + ".tmp")
+            tmp.write_text(json.dumps(cache, indent=1))
+            tmp.replace(self.paths.keypoints)
+        return ckpt
 
     def save(self, path) -> None:
         if not self.info.is_main:
