@@ -289,7 +289,7 @@ def search_pose(
         R, t = _batched_icp(grid, model, few, R, t, 1, float(dist))
     args = (dmap, Kmat, inlier_dist, free_space_margin, free_space_weight)
     score = pose_score(tree, even_subset(model, 4 * coarse_points), few, R, t, *args)
-    if 0 < mid_keep < len(R):
+    if 0 < mid_keep < len(R):  # middle stage: more points and iterations for the best few
         mid = np.argsort(-score, kind="stable")[:mid_keep]
         R, t = R[mid], t[mid]
         some = even_subset(obs, mid_points)
