@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--search",
         action="store_true",
-        help="model-based pose search after the network: ICP from 256 rotations about the "
+        help="model-based pose search after the network: ICP from 1024 rotations about the "
         "estimated centre, scored on the depth image (so3pose.geometry.pose_search)",
     )
     parser.add_argument("--out", required=True, metavar="poses.json")
