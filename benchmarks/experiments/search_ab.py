@@ -3,7 +3,7 @@
 Usage (settings from environment variables, defaults = the library defaults)::
 
     DS=/path/to/demo/data SPLIT=train S0=0 NH=1024 CP=30 CI=4 MID=48 MI=4 MP=100 KEEP=4 \\
-        CD=0.05 FSW=1 DEPTH=0.9 DLD=0.04 \\
+        CD=0.05 FSW=1 DEPTH=0.9 DLD=0.04 INL=0.01 \\
         python benchmarks/experiments/search_ab.py CHECKPOINT 30
 
 Prints ADD(-S)-0.1d (percent, one estimate per object, scored on the checkpoint's 4000 surface
@@ -42,7 +42,8 @@ def main() -> None:
                     keep=int(env("KEEP", 4)), coarse_corr_dist=env("CD", 0.05),
                     coarse_iters=int(env("CI", 4)), free_space_weight=env("FSW", 1.0),
                     centre_depth=env("DEPTH", 0.9), mid_keep=int(env("MID", 48)),
-                    mid_iters=int(env("MI", 4)), mid_points=int(env("MP", 100)))  # fmt: skip
+                    mid_iters=int(env("MI", 4)), mid_points=int(env("MP", 100)),
+                    inlier_dist=env("INL", 0.01))  # fmt: skip
     sym = set(est.symmetric_ids)
     ok: dict[str, list[bool]] = {"network": [], "icp": [], "search": []}
     times = []
