@@ -17,15 +17,13 @@ import time
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
 from so3pose import Estimator
 from so3pose.data.bop_images import BopSplit
-from so3pose.geometry.camera import backproject_pixels
 from so3pose.geometry.icp import icp
 from so3pose.geometry.pose_search import even_subset, search_pose
 from so3pose.metrics import add_s
-from so3pose.pose import labels_from_logits, poses_for_batch
+from so3pose.pose import DENSE_LABEL_DIST, dense_labels, labels_from_logits, poses_for_batch
 
 
 def env(name: str, default: float) -> float:
@@ -54,10 +52,7 @@ def main() -> None:
         poses = poses_for_batch(batch, out, est.kp_model, est.cls_to_obj)[0]
         labels = labels_from_logits(out["seg_logits"][0])[0].numpy()
         pts = batch["points"][0].double().numpy()
-        pix = np.flatnonzero(f.depth.reshape(-1) > 0)
-        dense = backproject_pixels(f.depth, f.K, pix)
-        d, j = cKDTree(pts).query(dense, k=1)
-        dense_lab = np.where(d < env("DLD", 0.04), labels[j], 0)
+        dense, dense_lab = dense_labels(pts, labels, f.depth, f.K, env("DLD", DENSE_LABEL_DIST))
         gt = {x.obj_id: x for x in f.instances}
         for obj, R, t, _ in poses:
             if obj not in gt:

@@ -59,17 +59,22 @@ SEARCH_MODEL = 500
 
 
 def dense_labels(
-    points: np.ndarray, labels: np.ndarray, depth: np.ndarray, K: np.ndarray
+    points: np.ndarray,
+    labels: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    max_dist: float = DENSE_LABEL_DIST,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Labels of every valid depth pixel from the nearest labelled sampled point.
 
     Args:
         points: (N, 3) sampled points, camera frame, metres; labels: (N,) their classes.
         depth: (H, W) depth, metres (0 = missing); K: (3, 3) its intrinsics.
+        max_dist: farthest sampled point a pixel takes its label from, metres.
 
     Returns:
         ``(dense_points (M, 3), dense_labels (M,))``: the back-projected valid pixels and the
-        class of the nearest sampled point within :data:`DENSE_LABEL_DIST` (0 otherwise).
+        class of the nearest sampled point within ``max_dist`` (0 otherwise).
     """
     from scipy.spatial import cKDTree
 
@@ -80,7 +85,7 @@ def dense_labels(
     ok_pts = np.isfinite(points).all(1)
     lab = np.zeros(len(dense), dtype=np.int64)
     if ok_pts.any() and len(dense):
-        d, j = cKDTree(points[ok_pts]).query(dense, k=1, distance_upper_bound=DENSE_LABEL_DIST)
+        d, j = cKDTree(points[ok_pts]).query(dense, k=1, distance_upper_bound=max_dist)
         hit = np.isfinite(d)
         lab[hit] = labels[ok_pts][j[hit]]
     return dense, lab

@@ -134,11 +134,13 @@ def test_init_starts_from_the_weights_of_another_run(trained_run, tiny_dataset, 
 
 
 def test_init_with_other_objects_is_one_line_error(trained_run, tiny_dataset, tmp_path, capsys):
-    argv = train_argv(tiny_dataset, tmp_path / "other", "--steps", "1", "--init",
+    out = tmp_path / "other"
+    argv = train_argv(tiny_dataset, out, "--steps", "1", "--init",
                       str(trained_run), "--obj-ids", "1,2")  # fmt: skip
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--init" in err
+    assert not out.exists() or not any(out.iterdir())  # checked before the run folder is written
 
 
 def test_init_takes_over_the_checkpoints_keypoints(trained_run, tiny_dataset, tmp_path):

@@ -36,12 +36,13 @@ from so3pose.engine.distributed import (
     setup_distributed,
     teardown_distributed,
 )
-from so3pose.engine.logging_utils import JsonlLogger
+from so3pose.engine.logging_utils import JsonlLogger, write_json_atomic
 from so3pose.engine.run_folder import (
     build_datasets,
     checkpoint_meta,
     model_config_dict,
     prepare_run,
+    resolve_objects,
     write_run_config,
 )
 from so3pose.engine.schedule import LRSchedule
@@ -80,21 +81,20 @@ class Trainer:
         cfg = dataclasses.replace(cfg, n_points=cfg.resolved_n_points)  # saved resolved
         self.cfg, self.info = cfg, info
         self.paths = RunPaths(Path(cfg.out))
-        from so3pose.models import build_model, model_config
+        from so3pose.models import build_model, build_model_from_config, model_config
 
         overrides = {"n_keypoints": cfg.n_keypoints, **cfg.model_overrides}
         try:  # bad model options fail before anything is written into the run folder
             model_config(cfg.model, **overrides)
         except (TypeError, ValueError) as e:
             raise So3poseError(f"--model {cfg.model} with overrides {overrides}: {e}") from None
+        init = None if cfg.init is None else self._init_checkpoint(cfg.init)  # so does --init
         self.run_info = prepare_run(cfg, resume, info)
+        init_ckpt = None if init is None else self._take_over_keypoints(*init)
         torch.manual_seed(cfg.seed)
         overrides = {"n_objects": len(self.run_info.obj_ids), **overrides}
-        init_ckpt = None if cfg.init is None else self._init_checkpoint(cfg.init)
         try:
             if init_ckpt is not None:  # the architecture of the weights we start from
-                from so3pose.models import build_model_from_config
-
                 self.model = build_model_from_config(init_ckpt["model_config"]).to(info.device)
             else:
                 self.model = build_model(cfg.model, **overrides).to(info.device)
@@ -183,18 +183,13 @@ class Trainer:
             self.epoch, self.epoch_step = self.epoch + 1, 0
         self.logger.log("resume", step=self.step, epoch=self.epoch, epoch_step=self.epoch_step)
 
-    def _init_checkpoint(self, source: str) -> dict[str, Any]:
-        """The checkpoint of ``--init``, checked: same model name and object ids as this run.
+    def _init_checkpoint(self, source: str) -> tuple[Path, dict[str, Any]]:
+        """The checkpoint of ``--init`` and its path, checked before anything is written: same
+        model name and object ids as this run, ``n_keypoints`` keypoints per object.
 
         The run's model is built from its config (``--model-arg`` overrides are not applied)
-        and the run takes over its keypoints (the offsets it learned point at them; keypoints
-        computed from a re-exported mesh may differ): ``run_info.keypoints`` and the run's
-        keypoint cache are overwritten with them before the training targets are built.
+        and the run takes over its keypoints (:meth:`_take_over_keypoints`).
         """
-        import json
-
-        import numpy as np
-
         from so3pose.estimator import resolve_checkpoint
 
         try:
@@ -205,24 +200,36 @@ class Trainer:
         name = ckpt.get("model_config", {}).get("name", ckpt.get("model_name"))
         if name != self.cfg.model:
             raise So3poseError(f"--init {src}: a {name!r} model; this run trains {self.cfg.model}")
-        own_ids = [int(i) for i in self.run_info.obj_ids]
+        own_ids = [int(i) for i in resolve_objects(self.cfg)[0]]
         if [int(i) for i in ckpt.get("obj_ids", [])] != own_ids:
             raise So3poseError(
                 f"--init {src}: trained on objects {ckpt.get('obj_ids')}, this run has {own_ids}"
             )
-        kps = {i: np.asarray(ckpt["keypoints"][str(i)], dtype=np.float64) for i in own_ids}
-        if any(k.shape != (self.cfg.n_keypoints + 1, 3) for k in kps.values()):
+        kps, shape = ckpt.get("keypoints", {}), (self.cfg.n_keypoints + 1, 3)
+        if any(tuple(getattr(kps.get(str(i)), "shape", ())) != shape for i in own_ids):
             raise So3poseError(f"--init {src}: not {self.cfg.n_keypoints} keypoints per object")
+        return src, ckpt
+
+    def _take_over_keypoints(self, src: Path, ckpt: dict[str, Any]) -> dict[str, Any]:
+        """Make the ``--init`` checkpoint's keypoints this run's (the offsets it learned point at
+        them; keypoints computed from a re-exported mesh may differ): ``run_info.keypoints``
+        and the run's keypoint cache, before the training targets are built. Returns ``ckpt``."""
+        import numpy as np
+
+        from so3pose.keypoints import read_keypoints_json
+
+        kps = {
+            i: np.asarray(ckpt["keypoints"][str(i)], dtype=np.float64)
+            for i in self.run_info.obj_ids
+        }
         for i, k in kps.items():
             self.run_info.keypoints[i] = {"kp": k[:-1], "ctr": k[-1]}
         if self.info.is_main and self.paths.keypoints.is_file():
-            cache = json.loads(self.paths.keypoints.read_text())
+            cache = read_keypoints_json(self.paths.keypoints)
             for i, k in kps.items():
                 entry = cache["objects"][str(i)][str(self.cfg.n_keypoints)]
                 entry.update(kp=k[:-1].tolist(), ctr=k[-1].tolist(), source=str(src))
-            tmp = self.paths.keypoints.with_name(self.paths.keypoints.name + ".tmp")
-            tmp.write_text(json.dumps(cache, indent=1))
-            tmp.replace(self.paths.keypoints)
+            write_json_atomic(self.paths.keypoints, cache)
         return ckpt
 
     def save(self, path) -> None:
