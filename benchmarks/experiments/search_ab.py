@@ -44,6 +44,7 @@ def main() -> None:
                     inlier_dist=env("INL", 0.01))  # fmt: skip
     sym = set(est.symmetric_ids)
     ok: dict[str, list[bool]] = {"network": [], "icp": [], "search": []}
+    per_object: dict[int, list[bool]] = {}
     times = []
     for i in range(s0, s0 + n):
         f = split[i]
@@ -73,8 +74,11 @@ def main() -> None:
                                       **settings)  # fmt: skip
             times.append(time.perf_counter() - t0)
             ok["search"].append(good(R_s, t_s))
+            per_object.setdefault(obj, []).append(ok["search"][-1])
     for name, v in ok.items():
         print(f"{name:8s} n {len(v)}  ADD(-S)-0.1d {100 * np.mean(v):.1f} %")
+    print("search per object: " + "  ".join(
+        f"{o}: {100 * np.mean(v):.0f}" for o, v in sorted(per_object.items())))  # fmt: skip
     print(f"search   {1000 * np.median(times):.1f} ms/object (median)")
 
 
