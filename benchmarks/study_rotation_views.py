@@ -41,6 +41,7 @@ import trimesh
 
 from so3pose.data.objects import demo_objects, demo_symmetries, mesh_diameter
 from so3pose.data.render import Renderer
+from so3pose.data.synth import _look_at
 from so3pose.geometry.fitting import fit_rigid
 from so3pose.geometry.rotations import random_rotmat
 from so3pose.keypoints import object_keypoints
@@ -61,13 +62,8 @@ def upper_rotation(rng: np.random.Generator, max_roll_deg: float = 180.0) -> np.
     ``+-max_roll_deg`` (180: any roll; small: a level camera, image up = world up)."""
     elev, azim = np.radians(rng.uniform(20.0, 80.0)), rng.uniform(0.0, 2 * np.pi)
     to_cam = np.array([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)])
-    z_cam = -to_cam  # optical axis, object frame
-    x_cam = np.cross(z_cam, [0.0, 0.0, 1.0])
-    x_cam /= np.linalg.norm(x_cam)
-    look = np.stack([x_cam, np.cross(z_cam, x_cam), z_cam])  # rows: camera axes in object frame
     roll = np.radians(rng.uniform(-max_roll_deg, max_roll_deg))
-    c, s = np.cos(roll), np.sin(roll)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ look
+    return _look_at(to_cam, np.zeros(3), -roll)  # the synth camera; its roll turns the other way
 
 
 def render_views(renderer: Renderer, obj: int, rotations: np.ndarray, rng: np.random.Generator):
@@ -108,7 +104,7 @@ def make_model(variant: str) -> tuple[torch.nn.Module, object]:
             return bhead(f.flatten(1, 2))
 
         return torch.nn.ModuleList([benc, bhead]), forward_b
-    raise SystemExit(f"--variants: unknown variant {variant!r} (expected E or baseline)")
+    raise ValueError(f"unknown variant {variant!r}")
 
 
 def sample_cloud(view, kp_obj: np.ndarray, n: int, rng: np.random.Generator):
@@ -171,7 +167,8 @@ def run_object(obj: int, mesh: trimesh.Trimesh, args) -> list[dict]:
     kp_obj = np.asarray(object_keypoints(mesh, N_KEYPOINTS)["kp"], dtype=np.float64)
     model_pts = np.asarray(trimesh.sample.sample_surface(mesh, 4000, seed=0)[0], np.float64)
     diameter = mesh_diameter(np.asarray(mesh.vertices))
-    symmetric = bool(demo_symmetries(obj)[0] or demo_symmetries(obj)[1])
+    discrete, continuous = demo_symmetries(obj)
+    symmetric = bool(discrete or continuous)
     rows = []
     for variant in args.variants.split(","):
         torch.manual_seed(args.seed)
@@ -249,10 +246,16 @@ def main() -> None:
         args.steps, args.train_views, args.test_views = 20, 40, 10
     torch.set_num_threads(args.threads)
     meshes = demo_objects()
-    objects = [int(o) for o in args.objects.split(",")]
+    try:
+        objects = [int(o) for o in args.objects.split(",")]
+    except ValueError:
+        raise SystemExit(f"--objects {args.objects!r}: expected comma-separated ids") from None
     unknown = sorted(set(objects) - set(meshes))
     if unknown:
         raise SystemExit(f"--objects: no demo object {unknown} (have {sorted(meshes)})")
+    bad = sorted(set(args.variants.split(",")) - {"E", "baseline"})
+    if bad:
+        raise SystemExit(f"--variants: unknown {bad} (expected E and/or baseline)")
     rows = [r for obj in objects for r in run_object(obj, meshes[obj], args)]
     print(markdown_table(rows))
     out = Path(args.out)

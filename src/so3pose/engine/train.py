@@ -88,9 +88,10 @@ class Trainer:
             model_config(cfg.model, **overrides)
         except (TypeError, ValueError) as e:
             raise So3poseError(f"--model {cfg.model} with overrides {overrides}: {e}") from None
-        init = None if cfg.init is None else self._init_checkpoint(cfg.init)  # so does --init
-        self.run_info = prepare_run(cfg, resume, info)
-        init_ckpt = None if init is None else self._take_over_keypoints(*init)
+        init_src, init_ckpt = (None, None) if cfg.init is None else self._init_checkpoint(cfg.init)
+        self.run_info = prepare_run(cfg, resume, info)  # (a bad --init failed just above, too)
+        if init_src is not None and init_ckpt is not None:
+            self._take_over_keypoints(init_src, init_ckpt)
         torch.manual_seed(cfg.seed)
         overrides = {"n_objects": len(self.run_info.obj_ids), **overrides}
         try:
@@ -210,10 +211,10 @@ class Trainer:
             raise So3poseError(f"--init {src}: not {self.cfg.n_keypoints} keypoints per object")
         return src, ckpt
 
-    def _take_over_keypoints(self, src: Path, ckpt: dict[str, Any]) -> dict[str, Any]:
+    def _take_over_keypoints(self, src: Path, ckpt: dict[str, Any]) -> None:
         """Make the ``--init`` checkpoint's keypoints this run's (the offsets it learned point at
         them; keypoints computed from a re-exported mesh may differ): ``run_info.keypoints``
-        and the run's keypoint cache, before the training targets are built. Returns ``ckpt``."""
+        and the run's keypoint cache, before the training targets are built."""
         import numpy as np
 
         from so3pose.keypoints import read_keypoints_json
@@ -230,7 +231,6 @@ class Trainer:
                 entry = cache["objects"][str(i)][str(self.cfg.n_keypoints)]
                 entry.update(kp=k[:-1].tolist(), ctr=k[-1].tolist(), source=str(src))
             write_json_atomic(self.paths.keypoints, cache)
-        return ckpt
 
     def save(self, path) -> None:
         if not self.info.is_main:
