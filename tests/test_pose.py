@@ -358,3 +358,77 @@ def test_search_fixes_wrong_rotations_that_icp_keeps():
     kw = dict(model_points=scene["model_pts"], icp_max_corr_dist=0.03)
     plain, searched = adds(run(scene, icp=True, **kw)), adds(run(scene, search=True, **kw))
     assert searched < 0.004 and searched < plain / 2  # measured: 0.0063 -> 0.0026
+
+
+def _two_touching_objects():
+    """Depth image (120, 160) of two touching solids and each valid pixel's true owner.
+
+    Returns meshes {1: box with an off-centre rod (asymmetric), 2: box}, GT poses, depth (m),
+    K, the valid pixels' points (M, 3) and their owners (M,)."""
+    import trimesh
+
+    from so3pose.geometry import rotvec_to_rotmat
+    from so3pose.geometry.camera import backproject_depth
+
+    K = np.array([[300.0, 0.0, 80.0], [0.0, 300.0, 60.0], [0.0, 0.0, 1.0]])
+    H, W = 120, 160
+    rod = trimesh.creation.cylinder(radius=0.012, height=0.08)
+    rod.apply_translation([0.03, 0.02, 0.05])
+    meshes = {
+        1: trimesh.util.concatenate([trimesh.creation.box(extents=[0.10, 0.06, 0.04]), rod]),
+        2: trimesh.creation.box(extents=[0.05, 0.08, 0.07]),
+    }
+    gt = {
+        1: (rotvec_to_rotmat(np.array([2.5, 0.4, 0.3])), np.array([-0.045, 0.0, 0.45])),
+        2: (rotvec_to_rotmat(np.array([0.3, -0.5, 0.2])), np.array([0.05, 0.01, 0.46])),
+    }
+    v, u = np.mgrid[0:H, 0:W]
+    dirs = np.stack([(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1],
+                     np.ones_like(u, dtype=float)], -1).reshape(-1, 3)  # fmt: skip
+    depth, owner = np.full(H * W, np.inf), np.zeros(H * W, dtype=np.int64)
+    for obj, mesh in meshes.items():
+        posed = mesh.copy()
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = gt[obj]
+        posed.apply_transform(T)
+        loc, ray, _ = posed.ray.intersects_location(np.zeros_like(dirs), dirs, multiple_hits=False)
+        closer = loc[:, 2] < depth[ray]
+        depth[ray[closer]], owner[ray[closer]] = loc[closer, 2], obj
+    depth[~np.isfinite(depth)] = 0.0
+    depth = depth.reshape(H, W)
+    points, pix = backproject_depth(depth, K)
+    return meshes, gt, depth, K, points, owner[pix]
+
+
+def test_scene_consistency_releases_a_segmentation_bleed_at_a_contact():
+    import trimesh
+
+    meshes, gt, depth, K, points, owner = _two_touching_objects()
+    assert (owner == 1).sum() > 2000 and (owner == 2).sum() > 2000
+    # A segmentation that gives object 1 the 35 % of object 2's pixels nearest to it.
+    labels = owner.copy()
+    pix2 = np.flatnonzero(owner == 2)
+    d = np.linalg.norm(points[pix2][:, None] - points[owner == 1][None, ::5], axis=-1).min(1)
+    labels[pix2[np.argsort(d)[: int(0.35 * len(pix2))]]] = 1
+    model_pts = {
+        o: np.asarray(trimesh.sample.sample_surface_even(m, 800, seed=0)[0])
+        for o, m in meshes.items()
+    }
+    kp_model = {o: np.concatenate([model_pts[o][:N_KP], np.zeros((1, 3))]) for o in meshes}
+    # Votes from the true poses: the first estimates are right, the bleed is the only error.
+    kp_ofst, ctr_ofst = np.zeros((N_KP, len(points), 3)), np.zeros((1, len(points), 3))
+    for o, (R, t) in gt.items():
+        kp, s = kp_model[o] @ R.T + t, labels == o
+        kp_ofst[:, s], ctr_ofst[0, s] = points[None, s] - kp[:N_KP, None], points[s] - kp[N_KP]
+
+    def errors(scene_consistency):
+        hyps = poses_from_outputs(
+            points, labels, kp_ofst, ctr_ofst, kp_model, {1: 1, 2: 2}, model_points=model_pts,
+            search=True, depth=depth, K_depth=K, scene_consistency=scene_consistency,
+        )  # fmt: skip
+        return {h.obj_id: np.degrees(geodesic_angle(h.R, gt[h.obj_id][0])) for h in hyps}
+
+    without, with_ = errors(False), errors(True)
+    # measured: object 1 14.6 -> 5.3 deg; object 2 0.11 deg both ways
+    assert without[1] > 10.0 and with_[1] < without[1] / 2
+    assert with_[2] < 0.5 and without[2] < 0.5

@@ -14,7 +14,13 @@ Pipeline of one frame (DESIGN §3, "Pose from votes"), for each class ``c`` pres
    :func:`so3pose.geometry.pose_search.search_pose` around the pose of step 3, on the depth
    pixels near the points segmented as ``c`` (each valid depth pixel takes the label of the
    nearest sampled point within ``DENSE_LABEL_DIST``), then ICP on them. It does not use the
-   network beyond steps 1-3, so results must name it (``--search``).
+   network beyond steps 1-3, so results must name it (``--search``);
+6. with the search on a depth image and several objects, scene consistency: a depth pixel
+   labelled as one object that another object's searched pose explains (within 1 cm) and its
+   own does not is released from it (:func:`so3pose.geometry.pose_search.release_explained`;
+   segmentation errors sit at the contacts between objects); an object that loses at least 3 %
+   of its pixels so is searched again from its pose, on the rest. On 60 held-out demo renders
+   this lifted the search from 85.5 to 86.8 % ADD(-S)-0.1d (docs/accuracy.md).
 
 All classes and keypoints of a frame are voted in two batched mean-shift calls (centres, then
 all keypoints of all classes); everything stays on the device of ``points`` until the final 3x3
@@ -56,6 +62,12 @@ SEARCH_OBSERVED = 150
 """Observed points per object given to the pose search (evenly subsampled)."""
 SEARCH_MODEL = 500
 """Model points per object used by the search's coarse stage and score (evenly subsampled)."""
+SCENE_EXPLAINED_DIST = 0.01
+"""Step 6: a depth point is explained by a posed model within this distance (m); the search's
+own inlier distance."""
+SCENE_MIN_RELEASED = 0.03
+"""Step 6: an object searches again when at least this fraction of its labelled depth pixels
+was released (other objects' poses explain them, its own does not)."""
 
 
 def dense_labels(
@@ -209,6 +221,7 @@ def poses_from_outputs(
     search: bool = False,
     depth: Any = None,
     K_depth: Any = None,
+    scene_consistency: bool = True,
 ) -> list[PoseHypothesis]:
     """Object poses of one frame from per-point labels and offsets.
 
@@ -232,6 +245,8 @@ def poses_from_outputs(
         search: refine by the model-based pose search (step 5), then ICP; needs
             ``model_points``. With ``depth`` (H, W) metres and its ``K_depth`` (3, 3) the search
             runs on the labelled depth pixels and scores free space; without, on the points.
+        scene_consistency: with the search on a depth image, step 6 (release the pixels
+            other objects' poses explain, search again); False: step 5 alone.
 
     Returns:
         One :class:`PoseHypothesis` per posed class, in increasing class order. The voting runs
@@ -315,31 +330,79 @@ def poses_from_outputs(
         dmap = np.asarray(_as_tensor(depth, "depth").detach().cpu().double().numpy())
         Kd = np.asarray(_as_tensor(K_depth, "K_depth").detach().cpu().double().numpy())
         dense = dense_labels(pts.detach().cpu().double().numpy(), lab.cpu().numpy(), dmap, Kd)
-    out = []
+    poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    searched: dict[int, np.ndarray] = {}  # class index -> its labelled depth pixels (mask)
     for i, c in enumerate(sel):
         obj_id = int(cls_to_obj[c])
         R_i, t_i = R_np[i], t_np[i]
         if (icp or search) and model_points is not None and obj_id in model_points:
             mpts = np.asarray(model_points[obj_id], dtype=np.float64)
             if search and dense is not None:
-                obs = dense[0][dense[1] == c]  # labelled depth pixels
+                searched[i] = (dense[1] == c) & np.isfinite(dense[0]).all(axis=1)
+                R_i, t_i = _search_then_icp(
+                    mpts, dense[0][searched[i]], R_i, t_i, dmap, Kd, icp_max_iters,
+                    icp_max_corr_dist,
+                )  # fmt: skip
             else:
                 obs = pts[idx[i][mask[i]]].detach().cpu().double().numpy()  # segmented points
-            obs = obs[np.isfinite(obs).all(axis=1)]
-            if search:
-                from so3pose.geometry.pose_search import even_subset, search_pose
+                obs = obs[np.isfinite(obs).all(axis=1)]
+                if search:
+                    R_i, t_i = _search_then_icp(
+                        mpts, obs, R_i, t_i, None, None, icp_max_iters, icp_max_corr_dist
+                    )
+                else:
+                    R_i, t_i, _ = icp_refine(
+                        mpts, obs, R_i, t_i, max_iters=icp_max_iters,
+                        max_corr_dist=icp_max_corr_dist, direction="observed_to_model",
+                    )  # fmt: skip
+        poses[i] = (R_i, t_i)
+    if scene_consistency and len(searched) > 1 and dense is not None and model_points is not None:
+        # 6. Scene consistency: points another object's pose explains (and their own does
+        # not) are released from an object; objects that lose enough points search again.
+        from so3pose.geometry.pose_search import explained_points, release_explained
 
-                R_i, t_i, _ = search_pose(
-                    even_subset(mpts, SEARCH_MODEL), even_subset(obs, SEARCH_OBSERVED), R_i,
-                    t_i, dmap, Kd, max_corr_dist=icp_max_corr_dist,
-                )  # fmt: skip
-                obs = even_subset(obs, 2 * SEARCH_OBSERVED)
-            R_i, t_i, _ = icp_refine(
-                mpts, obs, R_i, t_i, max_iters=icp_max_iters, max_corr_dist=icp_max_corr_dist,
-                direction="observed_to_model",
-            )  # fmt: skip
-        out.append(PoseHypothesis(obj_id, np.array(R_i), np.array(t_i), float(score_np[i])))
-    return out
+        mp = {i: np.asarray(model_points[int(cls_to_obj[sel[i]])], np.float64) for i in searched}
+        cand = np.flatnonzero(np.logical_or.reduce(list(searched.values())))  # labelled pixels
+        obs_cand = dense[0][cand]
+        labelled = {i: m[cand] for i, m in searched.items()}
+        explained = {
+            i: explained_points(mp[i], *poses[i], obs_cand, SCENE_EXPLAINED_DIST) for i in searched
+        }
+        for i, kept in release_explained(labelled, explained).items():
+            n_before = int(labelled[i].sum())
+            if n_before - int(kept.sum()) >= SCENE_MIN_RELEASED * n_before and kept.sum() >= 3:
+                poses[i] = _search_then_icp(
+                    mp[i], obs_cand[kept], *poses[i], dmap, Kd, icp_max_iters, icp_max_corr_dist
+                )
+    return [
+        PoseHypothesis(int(cls_to_obj[c]), np.array(poses[i][0]), np.array(poses[i][1]),
+                       float(score_np[i]))
+        for i, c in enumerate(sel)
+    ]  # fmt: skip
+
+
+def _search_then_icp(
+    mpts: np.ndarray,
+    obs: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    dmap: np.ndarray | None,
+    Kd: np.ndarray | None,
+    icp_max_iters: int,
+    icp_max_corr_dist: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Step 5 for one object: the pose search on ``obs (M, 3)`` from ``R, t``, then ICP."""
+    from so3pose.geometry.pose_search import even_subset, search_pose
+
+    R, t, _ = search_pose(
+        even_subset(mpts, SEARCH_MODEL), even_subset(obs, SEARCH_OBSERVED), R, t, dmap, Kd,
+        max_corr_dist=icp_max_corr_dist,
+    )  # fmt: skip
+    R, t, _ = icp_refine(
+        mpts, even_subset(obs, 2 * SEARCH_OBSERVED), R, t, max_iters=icp_max_iters,
+        max_corr_dist=icp_max_corr_dist, direction="observed_to_model",
+    )  # fmt: skip
+    return R, t
 
 
 def batch_item(batch: Mapping[str, Any], b: int) -> dict[str, Any]:

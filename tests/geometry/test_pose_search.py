@@ -127,3 +127,31 @@ def test_nearest_grid_is_within_its_bound_of_the_exact_nearest_point():
     # inside the grid, every query whose true nearest point is close enough gets a pair
     assert np.all(hit[inside & (d_true < 0.02 - np.sqrt(3) * 0.003)])
     assert not hit[np.any(np.abs(q) > 0.05 + 0.02 + 0.003, axis=1)].any()  # outside: none
+
+
+def test_explained_points_match_brute_force():
+    from so3pose.geometry.pose_search import explained_points
+
+    rng = np.random.default_rng(1)
+    model = rng.uniform(-0.04, 0.04, (300, 3))
+    R, t = rotvec_to_rotmat(np.array([0.4, -1.1, 0.7])), np.array([0.02, -0.01, 0.5])
+    pts = (model[rng.integers(0, 300, 2000)] @ R.T + t) + rng.normal(0, 0.01, (2000, 3))
+    got = explained_points(model, R, t, pts, 0.01)
+    d = np.linalg.norm(pts[:, None] - (model @ R.T + t)[None], axis=-1).min(1)
+    assert 200 < got.sum() < 1800  # both cases are exercised
+    np.testing.assert_array_equal(got, d <= 0.01)
+    assert not explained_points(model, R, t, np.zeros((0, 3)), 0.01).any()
+
+
+def test_release_explained_moves_only_points_another_pose_explains_and_the_own_does_not():
+    from so3pose.geometry.pose_search import release_explained
+
+    # Points 0-5; object a is segmented on 0-3, b on 4-5.
+    labelled = {"a": np.array([1, 1, 1, 1, 0, 0], bool), "b": np.array([0, 0, 0, 0, 1, 1], bool)}
+    explained = {
+        "a": np.array([1, 0, 1, 0, 0, 0], bool),  # a's pose explains 0 and 2
+        "b": np.array([0, 1, 1, 0, 1, 0], bool),  # b's explains 1 (a's label), 2 (both), 4
+    }
+    out = release_explained(labelled, explained)
+    np.testing.assert_array_equal(out["a"], [1, 0, 1, 1, 0, 0])  # 1 released; 2, 3 stay
+    np.testing.assert_array_equal(out["b"], labelled["b"])  # a explains none of b's points

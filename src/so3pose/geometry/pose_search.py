@@ -42,7 +42,15 @@ from so3pose.geometry.fitting import fit_rigid
 from so3pose.geometry.icp import icp
 from so3pose.geometry.rotations import random_rotmat
 
-__all__ = ["NearestGrid", "even_subset", "free_space_violation", "pose_score", "search_pose"]
+__all__ = [
+    "NearestGrid",
+    "even_subset",
+    "explained_points",
+    "free_space_violation",
+    "pose_score",
+    "release_explained",
+    "search_pose",
+]
 
 
 def even_subset(x: np.ndarray, n: int) -> np.ndarray:
@@ -308,3 +316,54 @@ def search_pose(
     if best_score < final[i]:  # exact ICP never made it worse in tests; keep the better one
         return R_c[i], t_c[i], float(final[i])
     return R_best, t_best, float(best_score)
+
+
+def explained_points(
+    model_obj: np.ndarray, R: np.ndarray, t: np.ndarray, points: np.ndarray, dist: float
+) -> np.ndarray:
+    """Which observed points the posed model explains: (M,) bool, True where a point lies within
+    ``dist`` (metres) of a model point ``R @ m + t``.
+
+    Args:
+        model_obj: (P, 3) model points, object frame, metres; R (3, 3), t (3,) its pose.
+        points: (M, 3) observed points, camera frame, metres.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    out = np.zeros(len(pts), dtype=bool)
+    if len(pts) == 0 or len(model_obj) == 0:
+        return out
+    posed = np.asarray(model_obj, dtype=np.float64) @ np.asarray(R).T + np.asarray(t)
+    centre = posed.mean(0)
+    radius = float(np.linalg.norm(posed - centre, axis=1).max())
+    near = np.flatnonzero(np.linalg.norm(pts - centre, axis=1) <= radius + dist)
+    if len(near):
+        d, _ = cKDTree(posed).query(pts[near], k=1, distance_upper_bound=dist)
+        out[near] = np.isfinite(d)
+    return out
+
+
+def release_explained(
+    labelled: dict[int, np.ndarray], explained: dict[int, np.ndarray]
+) -> dict[int, np.ndarray]:
+    """Scene consistency of the segmented points of several posed objects.
+
+    A point segmented as object ``k`` that another object's pose explains and ``k``'s own pose
+    does not is most likely the other object's (a segmentation error at a contact): it is
+    released from ``k``. Points no pose explains stay where the segmentation put them.
+
+    Args:
+        labelled: key -> (M,) bool, the points segmented as that object.
+        explained: key -> (M,) bool, the points its pose explains (:func:`explained_points`);
+            the same keys.
+
+    Returns:
+        key -> (M,) bool, ``labelled[k]`` without the released points.
+    """
+    out = {}
+    for k, mine in labelled.items():
+        others = np.zeros_like(mine)
+        for k2, e in explained.items():
+            if k2 != k:
+                others |= e
+        out[k] = mine & ~(others & ~explained[k])
+    return out
