@@ -1,6 +1,7 @@
 """End to end on CPU: render a tiny dataset, train 2 steps, evaluate, predict (DESIGN §6)."""
 
 import json
+import os
 
 import numpy as np
 import torch
@@ -59,3 +60,19 @@ def test_default_wait_policy_spins_only_on_an_idle_machine():
     assert default_wait_policy(load=1.0, cores=2) == "PASSIVE"
     assert default_wait_policy(load=7.9, cores=16) == "ACTIVE"
     assert default_wait_policy(load=9.0, cores=16) == "PASSIVE"
+
+
+def test_default_threads_use_every_core_only_on_an_idle_machine():
+    from so3pose.cli import default_threads
+
+    assert default_threads(load=0.2, cores=2) == 2
+    assert default_threads(load=1.0, cores=2) == 1
+    assert default_threads(load=3.0, cores=8) == 8
+    assert default_threads(load=4.0, cores=8) == 1
+
+
+def test_busy_cores_is_a_share_of_the_cores():
+    from so3pose.cli import busy_cores
+
+    busy = busy_cores(0.05)
+    assert busy is None or 0.0 <= busy <= (os.cpu_count() or 1) + 1e-9

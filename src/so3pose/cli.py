@@ -9,6 +9,7 @@ import argparse
 import importlib
 import os
 import sys
+import time
 
 
 def default_wait_policy(load: float | None = None, cores: int | None = None) -> str:
@@ -24,6 +25,46 @@ def default_wait_policy(load: float | None = None, cores: int | None = None) -> 
         return "PASSIVE"
     cores = cores or os.cpu_count() or 1
     return "ACTIVE" if load < 0.5 * cores else "PASSIVE"
+
+
+def busy_cores(window: float = 0.5) -> float | None:
+    """Cores busy right now (Linux ``/proc/stat`` over ``window`` seconds; None elsewhere).
+
+    Unlike the load average (a one-minute mean) it does not remember what this process itself
+    just did, e.g. render the training split on every core."""
+
+    def sample() -> tuple[int, int]:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:9]]
+        return v[3] + v[4], sum(v)  # idle + iowait, total
+
+    try:
+        idle0, total0 = sample()
+        time.sleep(window)
+        idle1, total1 = sample()
+    except (OSError, ValueError, IndexError):
+        return None
+    cores = os.cpu_count() or 1
+    return cores * (1.0 - (idle1 - idle0) / max(total1 - total0, 1))
+
+
+def default_threads(load: float | None = None, cores: int | None = None) -> int:
+    """torch CPU threads for training: every core on an idle machine, one when it is busy.
+
+    ``load``: busy cores (default :func:`busy_cores`, else the 1-minute load average); idle
+    means below half the cores, the rule of :func:`default_wait_policy`. On the idle 2-core
+    machine 2 threads trained ``small`` 1.6x faster than one (1.57 against 2.57 s per step);
+    with another process on a core, 2 threads ran the network 10x slower (docs/accuracy.md).
+    """
+    cores = cores or os.cpu_count() or 1
+    if load is None:
+        load = busy_cores()
+    if load is None:
+        try:
+            load = os.getloadavg()[0]
+        except OSError:
+            return 1
+    return cores if load < 0.5 * cores else 1
 
 
 # Set before any command imports torch; an explicit OMP_WAIT_POLICY of the user wins.

@@ -49,9 +49,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--threads",
         type=int,
-        default=1,
+        default=None,
         metavar="N",
-        help="torch CPU threads (default 1: several threads on a busy machine run ~10x slower)",
+        help="torch CPU threads (default: evaluation 1, for the same numbers on every run; "
+        "training every core when the machine is idle, else 1: several threads on a busy "
+        "machine run ~10x slower)",
     )
     parser.add_argument(
         "--overlays", type=int, default=4, metavar="N", help="overlay images of the first N frames"
@@ -69,7 +71,7 @@ def _check(args: argparse.Namespace) -> None:
         raise So3poseError("give either --train-minutes or --checkpoint, not both")
     if args.train_images is not None and args.train_minutes is None:
         raise So3poseError("--train-images needs --train-minutes")
-    if args.threads < 1:
+    if args.threads is not None and args.threads < 1:
         raise So3poseError("--threads must be a positive integer")
     if args.overlays < 0:
         raise So3poseError("--overlays must be >= 0")
@@ -86,8 +88,16 @@ def _model_to_evaluate(args: argparse.Namespace, data_dir: Path, out: Path) -> t
         demo.ensure_split(data_dir, spec)
         name = f"small_{args.train_minutes:g}min"
         run_dir = out / "runs" / name
-        print(f"training 'small' from scratch for {args.train_minutes:g} min in {run_dir}")
+        import torch
+
+        from so3pose.cli import default_threads
+
+        threads = args.threads or default_threads()
+        print(f"training 'small' from scratch for {args.train_minutes:g} min in {run_dir} "
+              f"({threads} torch thread{'s' if threads > 1 else ''})")  # fmt: skip
+        torch.set_num_threads(threads)
         demo.train_demo_model(data_dir, run_dir, args.train_minutes, device=args.device)
+        torch.set_num_threads(args.threads or 1)
         return run_dir, name
     if args.checkpoint is not None:
         path = Path(args.checkpoint)
@@ -117,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     _check(args)
     import torch
 
-    torch.set_num_threads(args.threads)
+    torch.set_num_threads(args.threads or 1)  # evaluation: one thread unless told otherwise
     t0 = time.perf_counter()
     out = Path(args.out)
     data_dir = out / "data"
