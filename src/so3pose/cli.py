@@ -58,13 +58,8 @@ def default_threads(load: float | None = None, cores: int | None = None) -> int:
     """
     cores = cores or os.cpu_count() or 1
     if load is None:
-        load = busy_cores()
-    if load is None:
-        try:
-            load = os.getloadavg()[0]
-        except OSError:
-            return 1
-    return cores if load < 0.5 * cores else 1
+        load = busy_cores()  # None: default_wait_policy falls back to the load average
+    return cores if default_wait_policy(load, cores) == "ACTIVE" else 1
 
 
 # Set before any command imports torch; an explicit OMP_WAIT_POLICY of the user wins.

@@ -332,48 +332,47 @@ def poses_from_outputs(
         dense = dense_labels(pts.detach().cpu().double().numpy(), lab.cpu().numpy(), dmap, Kd)
     poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     searched: dict[int, np.ndarray] = {}  # class index -> its labelled depth pixels (mask)
+    models: dict[int, np.ndarray] = {}  # class index -> its model points
     for i, c in enumerate(sel):
         obj_id = int(cls_to_obj[c])
         R_i, t_i = R_np[i], t_np[i]
         if (icp or search) and model_points is not None and obj_id in model_points:
-            mpts = np.asarray(model_points[obj_id], dtype=np.float64)
+            mpts = models[i] = np.asarray(model_points[obj_id], dtype=np.float64)
             if search and dense is not None:
                 searched[i] = (dense[1] == c) & np.isfinite(dense[0]).all(axis=1)
-                R_i, t_i = _search_then_icp(
-                    mpts, dense[0][searched[i]], R_i, t_i, dmap, Kd, icp_max_iters,
-                    icp_max_corr_dist,
-                )  # fmt: skip
+                obs = dense[0][searched[i]]  # labelled depth pixels
             else:
                 obs = pts[idx[i][mask[i]]].detach().cpu().double().numpy()  # segmented points
                 obs = obs[np.isfinite(obs).all(axis=1)]
-                if search:
-                    R_i, t_i = _search_then_icp(
-                        mpts, obs, R_i, t_i, None, None, icp_max_iters, icp_max_corr_dist
-                    )
-                else:
-                    R_i, t_i, _ = icp_refine(
-                        mpts, obs, R_i, t_i, max_iters=icp_max_iters,
-                        max_corr_dist=icp_max_corr_dist, direction="observed_to_model",
-                    )  # fmt: skip
+            if search:  # dmap, Kd: None without a depth image
+                R_i, t_i = _search_then_icp(
+                    mpts, obs, R_i, t_i, dmap, Kd, icp_max_iters, icp_max_corr_dist
+                )
+            else:
+                R_i, t_i, _ = icp_refine(
+                    mpts, obs, R_i, t_i, max_iters=icp_max_iters,
+                    max_corr_dist=icp_max_corr_dist, direction="observed_to_model",
+                )  # fmt: skip
         poses[i] = (R_i, t_i)
-    if scene_consistency and len(searched) > 1 and dense is not None and model_points is not None:
+    if scene_consistency and len(searched) > 1 and dense is not None:
         # 6. Scene consistency: points another object's pose explains (and their own does
         # not) are released from an object; objects that lose enough points search again.
         from so3pose.geometry.pose_search import explained_points, release_explained
 
-        mp = {i: np.asarray(model_points[int(cls_to_obj[sel[i]])], np.float64) for i in searched}
         cand = np.flatnonzero(np.logical_or.reduce(list(searched.values())))  # labelled pixels
         obs_cand = dense[0][cand]
         labelled = {i: m[cand] for i, m in searched.items()}
         explained = {
-            i: explained_points(mp[i], *poses[i], obs_cand, SCENE_EXPLAINED_DIST) for i in searched
+            i: explained_points(models[i], *poses[i], obs_cand, SCENE_EXPLAINED_DIST)
+            for i in searched
         }
         for i, kept in release_explained(labelled, explained).items():
             n_before = int(labelled[i].sum())
             if n_before - int(kept.sum()) >= SCENE_MIN_RELEASED * n_before and kept.sum() >= 3:
                 poses[i] = _search_then_icp(
-                    mp[i], obs_cand[kept], *poses[i], dmap, Kd, icp_max_iters, icp_max_corr_dist
-                )
+                    models[i], obs_cand[kept], *poses[i], dmap, Kd, icp_max_iters,
+                    icp_max_corr_dist,
+                )  # fmt: skip
     return [
         PoseHypothesis(int(cls_to_obj[c]), np.array(poses[i][0]), np.array(poses[i][1]),
                        float(score_np[i]))
