@@ -37,6 +37,16 @@ def test_synth_train_evaluate_predict(tmp_path, capsys):
     assert set(report) == {"per_object", "mean", "all", "bop19"}
     assert (ev / "accuracy.png").is_file() and list((ev / "overlays").glob("*.png"))
 
+    ev2 = tmp_path / "eval_points"
+    assert main(["evaluate", "--run", str(run), "--dataset", str(ds), "--split", "test",
+                 "--out", str(ev2), "--device", "cpu", "--points", "700"]) == 0  # fmt: skip
+    assert json.loads((ev2 / "eval_config.json").read_text())["points"] == 700
+    e3 = tmp_path / "e3"
+    assert main(["evaluate", "--run", str(run), "--dataset", str(ds), "--split", "test",
+                 "--out", str(e3), "--device", "cpu", "--points", "0"]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "--points" in err and "Traceback" not in err and not e3.exists()
+
     scene = ds / "test" / "000000"
     cam = bop.load_scene_camera(scene / "scene_camera.json")[0]
     K = cam.K

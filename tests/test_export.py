@@ -241,6 +241,19 @@ def test_load_estimator_backends(checkpoint, tmp_path):
         load_estimator(checkpoint, "cpu", "onnx", onnx_path=other)
 
 
+def test_load_estimator_points_override(checkpoint):
+    from so3pose.runtime_onnx import load_estimator
+
+    trained = load_estimator(checkpoint, "cpu").n_points
+    for backend in ("torch", "onnx"):
+        est = load_estimator(checkpoint, "cpu", backend, n_points=3 * trained)
+        assert est.n_points == 3 * trained
+        batch = est.frame_batch(*_frame())
+        assert batch["points"].shape[1] == 3 * trained
+    with pytest.raises(So3poseError, match="--points"):
+        load_estimator(checkpoint, "cpu", n_points=0)
+
+
 def test_predict_cli_onnx_backend(checkpoint, tmp_path):
     import json
 

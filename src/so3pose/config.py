@@ -154,6 +154,8 @@ class EvalConfig:
     n_overlays: int = 4
     symmetric_ids: list[int] | None = None
     max_frames: int | None = None
+    points: int | None = None
+    """Points sampled per frame; ``None``: the training run's ``n_points``."""
 
 
 @dataclass
@@ -177,3 +179,5 @@ class PredictConfig:
     """Network runtime: ``torch`` or ``onnx`` (ONNX Runtime, CPU; ``so3pose.runtime_onnx``)."""
     onnx: str | None = None
     """Exported ONNX file for ``backend="onnx"`` (None: exported on first use)."""
+    points: int | None = None
+    """Points sampled per frame; ``None``: the training run's ``n_points``."""

@@ -177,6 +177,7 @@ def load_estimator(
     backend: str = "torch",
     onnx_path: str | Path | None = None,
     threads: int | None = None,
+    n_points: int | None = None,
 ):
     """The :class:`so3pose.Estimator` of ``predict`` / ``evaluate`` for ``--backend``.
 
@@ -186,18 +187,25 @@ def load_estimator(
         backend: ``"torch"`` (eager PyTorch) or ``"onnx"`` (ONNX Runtime, CPU).
         onnx_path: exported file for ``onnx`` (None: export on first use per image size).
         threads: ONNX Runtime intra-op threads (default: torch's).
+        n_points: points sampled per frame (``--points``; default: the training run's).
 
     Raises:
-        So3poseError: unknown backend, ``onnx`` with a CUDA device, bad files.
+        So3poseError: unknown backend, ``onnx`` with a CUDA device, bad files, ``n_points < 1``.
     """
     from so3pose.estimator import Estimator
 
     if backend not in BACKENDS:
         raise So3poseError(f"--backend {backend!r}: choose one of {list(BACKENDS)}")
+    if n_points is not None and n_points < 1:
+        raise So3poseError(f"--points must be >= 1, got {n_points}")
     if backend == "torch":
         if onnx_path is not None:
             raise So3poseError("--onnx is only used with --backend onnx")
-        return Estimator.from_checkpoint(run, device=device)
-    if device == "cuda":
-        raise So3poseError("--backend onnx runs on the CPU: use --device cpu or auto")
-    return onnx_estimator(run, onnx_path, threads=threads)
+        est = Estimator.from_checkpoint(run, device=device)
+    else:
+        if device == "cuda":
+            raise So3poseError("--backend onnx runs on the CPU: use --device cpu or auto")
+        est = onnx_estimator(run, onnx_path, threads=threads)
+    if n_points is not None:
+        est.n_points = int(n_points)
+    return est

@@ -4,7 +4,7 @@ import argparse
 
 
 def add_runtime_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--device``, ``--backend`` and ``--onnx``: where and how the network runs."""
+    """``--device``, ``--backend``, ``--onnx`` and ``--points``: where and how the network runs."""
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument(
         "--backend",
@@ -18,4 +18,12 @@ def add_runtime_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="with --backend onnx: a file from `so3pose export` (default: export on the fly; "
         "the first frame's time then includes the export)",
+    )
+    parser.add_argument(
+        "--points",
+        type=int,
+        default=None,
+        metavar="N",
+        help="points sampled per frame (default: as in training); more points reach small "
+        "objects more often, at about proportional network time",
     )

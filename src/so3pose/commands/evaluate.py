@@ -67,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
         n_overlays=args.overlays,
         symmetric_ids=parse_int_list(args.symmetric_ids, "--symmetric-ids"),
         max_frames=args.max_frames,
+        points=args.points,
     )
     evaluate(cfg)
     return 0

@@ -58,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
         device=args.device,
         backend=args.backend,
         onnx=args.onnx,
+        points=args.points,
     )
     poses = predict(cfg)
     print(f"{len(poses)} pose(s) written to {cfg.out}")

@@ -98,7 +98,7 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
     targets = _targets_path(cfg)
     from so3pose.runtime_onnx import load_estimator
 
-    est = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx)
+    est = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx, n_points=cfg.points)
     split = BopSplit(dataset, cfg.split, targets_path=targets)
     data = PoseDataset(
         [split],
