@@ -247,9 +247,18 @@ def test_load_estimator_points_override(checkpoint):
     trained = load_estimator(checkpoint, "cpu").n_points
     for backend in ("torch", "onnx"):
         est = load_estimator(checkpoint, "cpu", backend, n_points=3 * trained)
-        assert est.n_points == 3 * trained
+        assert est.n_points == 3 * trained and est.points_per_pass == trained
         batch = est.frame_batch(*_frame())
         assert batch["points"].shape[1] == 3 * trained
+        out = est.network_outputs(batch)  # three passes of the training count, joined
+        assert out["seg_logits"].shape[2] == out["kp_ofst"].shape[2] == 3 * trained
+        for i in range(3):  # each slice is what the network gives on those points alone
+            part = {k: batch[k][:, i * trained : (i + 1) * trained]
+                    for k in ("points", "normals", "pix_idx")}  # fmt: skip
+            alone = est.model({**batch, **part})
+            for k in ("seg_logits", "kp_ofst", "ctr_ofst"):
+                got = out[k][:, :, i * trained : (i + 1) * trained]
+                torch.testing.assert_close(got, alone[k].float(), rtol=1e-5, atol=1e-5)
     with pytest.raises(So3poseError, match="--points"):
         load_estimator(checkpoint, "cpu", n_points=0)
 

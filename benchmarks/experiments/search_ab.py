@@ -3,7 +3,7 @@
 Usage (settings from environment variables, defaults = the library defaults)::
 
     DS=/path/to/demo/data SPLIT=train S0=0 NH=1024 CP=30 CI=4 MID=48 MI=4 MP=100 KEEP=4 \\
-        CD=0.05 FSW=1 DEPTH=0.9 DLD=0.04 INL=0.01 \\
+        CD=0.05 FSW=1 DEPTH=0.9 DLD=0.04 INL=0.01 NPTS=1024 \\
         python benchmarks/experiments/search_ab.py CHECKPOINT 30
 
 Prints ADD(-S)-0.1d (percent, one estimate per object, scored on the checkpoint's 4000 surface
@@ -34,6 +34,7 @@ def main() -> None:
     torch.set_num_threads(1)
     torch.set_grad_enabled(False)
     est = Estimator.from_checkpoint(sys.argv[1], device="cpu")
+    est.n_points = int(env("NPTS", est.n_points))  # points per frame (default: as trained)
     n, s0 = int(sys.argv[2]), int(env("S0", 0))
     split = BopSplit(os.environ.get("DS", "so3pose_demo/data"), os.environ.get("SPLIT", "test"))
     settings = dict(n_hypotheses=int(env("NH", 1024)), coarse_points=int(env("CP", 30)),

@@ -38,7 +38,10 @@ class Estimator:
         obj_ids: class ``i + 1`` of the model is object ``obj_ids[i]``.
         keypoints: obj_id -> (K + 1, 3) model keypoints, centre last, object frame, metres.
         model_points: obj_id -> (P, 3) model points, object frame, metres (ICP, overlays).
-        n_points: points sampled per frame.
+        n_points: points sampled per frame, as in training. Set ``n_points`` higher afterwards
+            (``--points``) to sample more: the network then runs on disjoint subsets of about
+            the training count (``points_per_pass``), so each pass sees the density it was
+            trained on, and the per-point outputs are joined.
         image_scale: scale applied to the RGB image before the network (as in training).
         depth_fill: fill depth holes before sampling (as in training).
         device: torch device.
@@ -70,6 +73,7 @@ class Estimator:
         self.keypoints_dict = {o: {"kp": k[:-1], "ctr": k[-1]} for o, k in self.keypoints.items()}
         self.model_points = {int(k): np.asarray(v, np.float64) for k, v in model_points.items()}
         self.n_points = int(n_points)
+        self.points_per_pass = int(n_points)
         self.image_scale = float(image_scale)
         self.depth_fill = bool(depth_fill)
         self.seed = seed
@@ -138,8 +142,23 @@ class Estimator:
 
     @torch.no_grad()
     def network_outputs(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
-        """The network's outputs (float32) on a Batch dict (``PoseNet.forward``)."""
-        return {k: v.float() for k, v in self.model(batch).items()}
+        """The network's per-point outputs (float32) on a Batch dict (``PoseNet.forward``).
+
+        With ``N`` points per frame, ``round(N / points_per_pass)`` passes run on consecutive,
+        nearly equal slices of the points (a random sample, so disjoint random subsets at the
+        training density); ``seg_logits``, ``kp_ofst``, ``ctr_ofst`` and ``rgb_feat`` are joined
+        along the point axis (``knn_idx``, local to a pass, is dropped then).
+        """
+        n = int(batch["points"].shape[1])
+        passes = max(1, round(n / max(self.points_per_pass, 1)))
+        if passes == 1:
+            return {k: v.float() for k, v in self.model(batch).items()}
+        per_point = ("points", "normals", "pix_idx")
+        slices = [torch.tensor_split(batch[k], passes, dim=1) for k in per_point]
+        outs = [self.model({**batch, **dict(zip(per_point, part, strict=True))})
+                for part in zip(*slices, strict=True)]  # fmt: skip
+        joined = ("seg_logits", "kp_ofst", "ctr_ofst", "rgb_feat")  # point axis 2 in each
+        return {k: torch.cat([o[k] for o in outs], dim=2).float() for k in joined if k in outs[0]}
 
     @torch.no_grad()
     def poses_for_batch(

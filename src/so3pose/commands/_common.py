@@ -24,6 +24,7 @@ def add_runtime_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="points sampled per frame (default: as in training); more points reach small "
-        "objects more often, at about proportional network time",
+        help="points sampled per frame (default: as in training); more run the network in "
+        "passes over disjoint samples of the training count (small objects get more points), "
+        "at proportional network time",
     )

@@ -182,8 +182,11 @@ def evaluate_modes(
     n_overlays: int = 4,
     split: str = "test",
     modes: tuple[str, ...] = MODES,
+    points: int | None = None,
 ) -> dict[str, dict[str, Any]]:
     """``so3pose evaluate`` of each mode (see :data:`MODES`) in one pass over the split.
+
+    ``points``: points sampled per frame (``None``: as the checkpoint was trained).
 
     The per-object tables ``evaluate`` prints go to ``<out>/<mode>/evaluate.log`` (progress bars
     stay on stderr); overlays are drawn for the first mode. Returns ``{mode: report}`` (DESIGN
@@ -196,7 +199,7 @@ def evaluate_modes(
     if unknown:
         raise So3poseError(f"unknown evaluation modes {unknown}; choose from {list(MODES)}")
     cfg = EvalConfig(run=str(checkpoint), dataset=str(data_dir), out=str(out_dir), split=split,
-                     device=device, n_overlays=n_overlays)  # fmt: skip
+                     device=device, n_overlays=n_overlays, points=points)  # fmt: skip
     flags = {m: {"icp": m == "icp", "search": m == "search"} for m in modes}
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
