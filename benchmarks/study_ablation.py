@@ -36,7 +36,8 @@ def main() -> None:
     for v in args.variants.split(","):
         run = out / "runs" / f"{v}_{args.minutes:g}min"
         res = sc.train_and_evaluate(data, run, v, args.minutes, {"test": (data, "test")},
-                                    out / "eval" / v, args.icp, args.device)  # fmt: skip
+                                    out / "eval" / v, args.icp, args.device,
+                                    points=args.points)  # fmt: skip
         r = res["test"]
         row = [v, sc.n_params(run), sc.steps_of(run)]
         row += [float(r["no_icp"]["all"][k]) for k in sc.KEYS]

@@ -35,6 +35,9 @@ def common_args(parser: argparse.ArgumentParser, out: str, minutes: float) -> No
     )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument(
+        "--points", type=int, default=None, help="points per test frame (default: as trained)"
+    )
     parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke run")
 
 
@@ -57,11 +60,13 @@ def train_and_evaluate(
     icp: bool,
     device: str,
     search: bool = False,
+    points: int | None = None,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """Train ``model`` on ``data_train``'s train split, evaluate it on each named test split.
 
     Args:
         tests: name -> (dataset folder, split).
+        points: points per test frame (``so3pose evaluate --points``; None: as trained).
 
     Returns:
         name -> {"no_icp": report[, "icp": report][, "search": report]}.
@@ -73,7 +78,14 @@ def train_and_evaluate(
     out = {}
     for name, (ds, split) in tests.items():
         out[name] = demo.evaluate_modes(
-            run_dir, ds, eval_root / name, device=device, n_overlays=2, split=split, modes=modes
+            run_dir,
+            ds,
+            eval_root / name,
+            device=device,
+            n_overlays=2,
+            split=split,
+            modes=modes,
+            points=points,
         )
     return out
 

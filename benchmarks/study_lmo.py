@@ -45,7 +45,8 @@ def main() -> None:
     run = out / "runs" / f"{args.model}_{args.minutes:g}min"
     tests = {"test": (data, "test")}
     res = sc.train_and_evaluate(data, run, args.model, args.minutes, tests, out / "eval",
-                                args.icp, args.device, args.search)["test"]  # fmt: skip
+                                args.icp, args.device, args.search,
+                                args.points)["test"]  # fmt: skip
     modes = ["no_icp"] + (["icp"] if args.icp else []) + (["search"] if args.search else [])
     suffix = {"no_icp": "", "icp": " +ICP", "search": " +search"}
     header = ["Object"] + [f"ADD(-S)-0.1d{suffix[m]}" for m in modes]

@@ -38,7 +38,7 @@ def main() -> None:
     for v in args.variants.split(","):
         run = out / "runs" / f"{v}_{args.minutes:g}min"
         res = sc.train_and_evaluate(upper, run, v, args.minutes, tests, out / "eval" / v,
-                                    args.icp, args.device)  # fmt: skip
+                                    args.icp, args.device, points=args.points)  # fmt: skip
         mode = "icp" if args.icp else "no_icp"
         a = float(res["upper"][mode]["all"]["add_s_01d"])
         b = float(res["uniform"][mode]["all"]["add_s_01d"])
