@@ -46,7 +46,7 @@ def main() -> None:
     tests = {"test": (data, "test")}
     res = sc.train_and_evaluate(data, run, args.model, args.minutes, tests, out / "eval",
                                 args.icp, args.device, args.search,
-                                args.points)["test"]  # fmt: skip
+                                points=args.points)["test"]  # fmt: skip
     modes = ["no_icp"] + (["icp"] if args.icp else []) + (["search"] if args.search else [])
     suffix = {"no_icp": "", "icp": " +ICP", "search": " +search"}
     header = ["Object"] + [f"ADD(-S)-0.1d{suffix[m]}" for m in modes]
