@@ -2,13 +2,16 @@
 
 Renders the meshes of ``../shared/data/lmo_models`` (BOP LM-O models, not part of the project)
 into a train split and an occluded test split (3-5 LM-O objects per image, YCB-V meshes as
-clutter when ``../shared/data/ycbv_models`` is there, sensor noise), trains ``small`` with the
-``so3pose demo --train-minutes`` recipe, and prints ADD(-S)-0.1d per object in the layout of the
-paper's Occlusion-LineMOD table (eggbox and glue symmetric, as the paper).
+clutter when ``../shared/data/ycbv_models`` is there, sensor noise; ``--test-occluders A-B``
+puts A-B more of them in front of the LM-O objects, in a split named ``test_occluded``),
+trains ``small`` with the ``so3pose demo --train-minutes`` recipe, and prints ADD(-S)-0.1d per
+object in the layout of the paper's Occlusion-LineMOD table (eggbox and glue symmetric, as the
+paper).
 
 Usage::
 
     python benchmarks/study_lmo.py --minutes 60
+    python benchmarks/study_lmo.py --minutes 60 --test-occluders 2-3   # heavier occlusion
     python benchmarks/study_lmo.py --quick
 """
 
@@ -30,7 +33,20 @@ def main() -> None:
     sc.common_args(p, "so3pose_demo/study_lmo", minutes=60.0)
     p.add_argument("--models", default=str(SHARED / "lmo_models" / "models"))
     p.add_argument("--model", default="small")
+    p.add_argument(
+        "--test-occluders",
+        default="0-0",
+        metavar="A-B",
+        help="clutter objects set in front of the LM-O objects in each test image (split "
+        "'test_occluded'; 0-0: the plain 'test' split)",
+    )
     args = p.parse_args()
+    try:
+        occluders = tuple(int(v) for v in args.test_occluders.split("-"))
+    except ValueError:
+        occluders = ()
+    if len(occluders) != 2 or not 0 <= occluders[0] <= occluders[1]:
+        raise SystemExit(f"--test-occluders {args.test_occluders!r}: expected A-B, e.g. 2-3")
     sc.apply_quick(args)
     models = Path(args.models).resolve()
     if not (models / "models_info.json").is_file():
@@ -41,12 +57,16 @@ def main() -> None:
     data = out / "data"
     common = dict(objects=str(models), distractors=clutter)
     demo.ensure_split(data, demo.SplitSpec("train", args.train_images, demo.TRAIN_SEED, **common))
-    demo.ensure_split(data, demo.SplitSpec("test", args.test_images, demo.TEST_SEED, **common))
+    test = "test_occluded" if occluders[1] > 0 else "test"
+    occl = dict(occluders=occluders) if occluders[1] > 0 else {}
+    demo.ensure_split(
+        data, demo.SplitSpec(test, args.test_images, demo.TEST_SEED, **common, **occl)
+    )
     run = out / "runs" / f"{args.model}_{args.minutes:g}min"
-    tests = {"test": (data, "test")}
+    tests = {test: (data, test)}
     res = sc.train_and_evaluate(data, run, args.model, args.minutes, tests, out / "eval",
                                 args.icp, args.device, args.search,
-                                points=args.points)["test"]  # fmt: skip
+                                points=args.points)[test]  # fmt: skip
     modes = ["no_icp"] + (["icp"] if args.icp else []) + (["search"] if args.search else [])
     suffix = {"no_icp": "", "icp": " +ICP", "search": " +search"}
     header = ["Object"] + [f"ADD(-S)-0.1d{suffix[m]}" for m in modes]
@@ -55,7 +75,7 @@ def main() -> None:
         r = [res[m]["per_object"].get(str(obj_id)) for m in modes]
         rows.append([name] + [float(x["add_s_01d"]) if x else "-" for x in r])
     rows.append(["MEAN"] + [float(res[m]["mean"]["add_s_01d"]) for m in modes])
-    title = (f"LM-O meshes, rendered occluded test split ({args.test_images} images), "
+    title = (f"LM-O meshes, rendered occluded test split '{test}' ({args.test_images} images), "
              f"{args.model} trained {args.minutes:g} min on {args.train_images} renders "
              f"(paper, real LM-O images: 68.4 mean)")  # fmt: skip
     sc.save(out, "lmo", title + "\n\n" + sc.markdown(header, rows), res)

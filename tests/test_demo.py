@@ -112,6 +112,17 @@ def test_split_marker_records_settings(tmp_path):
     assert demo.ensure_split(tmp_path, spec, progress=False) is False
 
 
+def test_split_marker_of_default_occlusion_is_the_one_written_before_it():
+    # the marker of a split rendered before n_distractors / occluders existed (version 2)
+    before = {"version": 2, "split": "test", "n_images": 200, "seed": 1, "height": 240,
+              "width": 320, "objects_per_image": [3, 5], "noise": True, "rotations": "uniform",
+              "distance": [0.35, 0.8], "objects": "demo", "distractors": None}  # fmt: skip
+    spec = demo.SplitSpec("test", 200, seed=1)
+    assert json.loads(json.dumps(demo._stamp(spec))) == before
+    tight = demo._stamp(demo.SplitSpec("test", 200, seed=1, n_distractors=(2, 4), occluders=(1, 2)))
+    assert tight["n_distractors"] == (2, 4) and tight["occluders"] == (1, 2)
+
+
 def test_format_demo_table_places_numbers():
     def rep(base):
         r = {"n": 3, "adds_auc": base, "add_s_auc": base + 1, "add_s_01d": base + 2}

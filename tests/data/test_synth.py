@@ -210,3 +210,60 @@ def test_refuses_to_mix_settings_in_one_folder(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "settings" in err[0] and "other objects" in err[1]
     assert not (out / "test").exists()
+
+
+def _visible_fractions(cfg: SynthConfig, n_scenes: int, gt_ids, distractors) -> np.ndarray:
+    meshes = demo_objects()
+    r = Renderer(meshes, cfg.height, cfg.width)
+    K = scaled_K(cfg.height, cfg.width)
+    vis = []
+    for s in range(n_scenes):
+        rng = np.random.default_rng(s)
+        scene = sample_scene(rng, r, gt_ids, distractors, cfg, K)
+        vis += [i["visib_fract"] for i in render_image(r, scene, K, False, rng)["info"]]
+    return np.array(vis)
+
+
+def test_occluders_hide_part_of_the_objects():
+    # the low L-block and duck in the ground truth; the taller bottle, mug, mallet as clutter
+    base = dict(height=96, width=128, objects_per_image=(2, 2), n_distractors=(0, 0))
+    base["rotations"] = "upper"
+    clear = _visible_fractions(SynthConfig(**base), 12, [3, 5], [1, 4, 6])
+    hidden = _visible_fractions(SynthConfig(**base, occluders=(2, 2)), 12, [3, 5], [1, 4, 6])
+    assert np.median(clear) > 0.95 and np.mean(clear < 0.7) < 0.1
+    assert np.median(hidden) < 0.85 and np.mean(hidden < 0.7) > 0.3
+    # without clutter models there is nothing to occlude with: the scenes are unchanged
+    same = _visible_fractions(SynthConfig(**base, occluders=(2, 2)), 12, [3, 5], [])
+    np.testing.assert_array_equal(same, _visible_fractions(SynthConfig(**base), 12, [3, 5], []))
+
+
+def test_occluder_and_distractor_options(tmp_path, shared_data):
+    ycbv = shared_data / "ycbv_models"
+    if not (ycbv / "models_info.json").is_file():
+        pytest.skip("ycbv models absent")
+    out = tmp_path / "occ"
+    args = ["--images", "1", "--size", "60x80", "--quiet", "--distractors", str(ycbv)]
+    assert main(["synth", "--out", str(out), *args, "--occluders", "1-2",
+                 "--distractors-per-image", "0-1"]) == 0  # fmt: skip
+    stamp = bop.load_json(out / "train" / ".synth_config.json")
+    assert stamp["occluders"] == [1, 2] and stamp["n_distractors"] == [0, 1]
+    # the default is not stamped, so splits rendered before the option still match
+    assert main(["synth", "--out", str(tmp_path / "plain"), *args]) == 0
+    assert "occluders" not in bop.load_json(tmp_path / "plain" / "train" / ".synth_config.json")
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--occluders", "2"], "--occluders"),
+        (["--occluders", "3-1"], "--occluders"),
+        (["--distractors-per-image", "x-1"], "--distractors-per-image"),
+        (["--distractors-per-image", "3-1"], "--distractors-per-image"),
+        (["--objects-per-image", "4-2"], "--objects-per-image"),
+    ],
+)
+def test_bad_clutter_options_one_line_error(tmp_path, capsys, args, message):
+    assert main(["synth", "--out", str(tmp_path / "bad"), "--quiet", *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err and "Traceback" not in err
+    assert not (tmp_path / "bad").exists()

@@ -51,6 +51,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="BOP models folder of clutter objects (not in the ground truth)",
     )
     parser.add_argument(
+        "--distractors-per-image",
+        default="0-3",
+        metavar="A-B",
+        help="clutter objects per image (with --distractors), drawn uniformly in [A, B]",
+    )
+    parser.add_argument(
+        "--occluders",
+        default="0-0",
+        metavar="A-B",
+        help="more clutter objects per image (with --distractors), each set in front of a "
+        "ground-truth object so that it hides part of it",
+    )
+    parser.add_argument(
         "--noise",
         action="store_true",
         help="sensor-like depth noise and holes, colour jitter and blur",
@@ -78,6 +91,15 @@ def run(args: argparse.Namespace) -> int:
     a, b = _pair(args.objects_per_image, "-", "--objects-per-image", "A-B, e.g. 3-5")
     if args.background not in ("plane", "image"):
         raise So3poseError(f"--background {args.background!r}: expected plane or image")
+    da, db = _pair(args.distractors_per_image, "-", "--distractors-per-image", "A-B, e.g. 0-3")
+    oa, ob = _pair(args.occluders, "-", "--occluders", "A-B, e.g. 1-2")
+    for name, (lo, hi) in [
+        ("--objects-per-image", (a, b)),
+        ("--distractors-per-image", (da, db)),
+        ("--occluders", (oa, ob)),
+    ]:
+        if lo > hi:
+            raise So3poseError(f"{name} {lo}-{hi}: A must not exceed B")  # fmt: skip
     obj_ids = None
     if args.obj_ids:
         try:
@@ -94,6 +116,8 @@ def run(args: argparse.Namespace) -> int:
         rotations=args.rotations,
         noise=bool(args.noise),
         background=args.background,
+        n_distractors=(da, db),
+        occluders=(oa, ob),
     )
     if not re.fullmatch(r"[A-Za-z0-9_\-]+", args.split):
         raise So3poseError(f"--split {args.split!r}: use letters, digits, '_' or '-'")

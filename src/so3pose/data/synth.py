@@ -61,6 +61,9 @@ class SynthConfig:
     background: str = "plane"
     n_distractors: tuple[int, int] = (0, 3)
     distance: tuple[float, float] = (0.4, 1.5)
+    occluders: tuple[int, int] = (0, 0)
+    """More clutter objects per image (with distractors), each set on the table between a
+    ground-truth object and the camera so that it hides part of it, as in Occlusion-LineMOD."""
 
 
 def scaled_K(height: int, width: int, K: np.ndarray = LINEMOD_K) -> np.ndarray:
@@ -189,6 +192,32 @@ def _place(rng, hulls: list[np.ndarray], rotations: str):
     return poses
 
 
+def _footprint(hull: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre (2,) and radius of a posed hull's footprint on the table (x, y), metres."""
+    p = (hull @ R.T + t)[:, :2]
+    centre = (p.max(0) + p.min(0)) / 2
+    return centre, float(np.linalg.norm(p - centre, axis=1).max())
+
+
+def _place_occluder(rng, hull: np.ndarray, gt_world, gt_hulls, cam_pos: np.ndarray, cfg):
+    """World pose (R, t) of one clutter object resting on the table in front of a random GT
+    object: from its footprint towards the camera's foot point by 0.4-1.0 x the two footprint
+    radii, up to half its radius aside, so that it hides the lower part of it in the image."""
+    j = int(rng.integers(len(gt_world)))
+    c_j, r_j = _footprint(gt_hulls[j], *gt_world[j])
+    if cfg.rotations == "uniform":
+        R = random_rotmat(rng=rng)
+    else:
+        a = rng.uniform(0, 2 * np.pi)
+        R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+    c, r = _footprint(hull, R, np.zeros(3))
+    toward = cam_pos[:2] - c_j
+    toward /= max(float(np.linalg.norm(toward)), 1e-9)
+    aside = np.array([-toward[1], toward[0]])
+    xy = c_j + toward * (r_j + r) * rng.uniform(0.4, 1.0) + aside * r_j * rng.uniform(-0.5, 0.5)
+    return R, np.array([*(xy - c), -(hull @ R.T)[:, 2].min() + 5e-4])
+
+
 def sample_scene(rng: np.random.Generator, renderer: Renderer, gt_ids, distractor_ids, cfg, K):
     """Draw one scene: GT and distractor poses in the camera frame, plane, light, background."""
     n = int(rng.integers(cfg.objects_per_image[0], cfg.objects_per_image[1] + 1))
@@ -214,6 +243,12 @@ def sample_scene(rng: np.random.Generator, renderer: Renderer, gt_ids, distracto
         uv = c[:, :2] / c[:, 2:] * [K[0, 0], K[1, 1]] + K[:2, 2]
         if np.all((uv >= 0) & (uv < [W, H])):
             break
+    if distractor_ids and cfg.occluders[1] > 0:
+        no = int(rng.integers(cfg.occluders[0], cfg.occluders[1] + 1))
+        ids_o = [int(i) for i in rng.choice(distractor_ids, size=no, replace=True)]
+        for i in ids_o:
+            world.append(_place_occluder(rng, renderer.hull(i), world[:n], hulls[:n], pos, cfg))
+        ids_d += ids_o
     poses = [(i, R_cw @ R, R_cw @ t + t_cw) for i, (R, t) in zip(ids + ids_d, world, strict=True)]
     plane = None
     if cfg.background == "plane":
@@ -366,6 +401,8 @@ def synthesize(
         "obj_ids": sorted(meshes),
         "distractors": None if distractors is None else str(Path(distractors).resolve()),
     }
+    if cfg.occluders == SynthConfig.occluders:  # added later: splits made before still match
+        del stamp["occluders"]
     stamp = {k: list(v) if isinstance(v, tuple) else v for k, v in stamp.items()}
     split_dir = out_dir / cfg.split
     cfg_path = split_dir / ".synth_config.json"

@@ -65,6 +65,23 @@ class SplitSpec:
     """``demo`` or a BOP models folder (the studies render the LM-O meshes)."""
     distractors: str | None = None
     """BOP models folder of clutter objects (not in the ground truth), or ``None``."""
+    n_distractors: tuple[int, int] = (0, 3)
+    """Clutter objects per image (with ``distractors``), drawn in this range."""
+    occluders: tuple[int, int] = (0, 0)
+    """``SynthConfig.occluders``: clutter objects set in front of ground-truth ones."""
+
+
+_STAMPED_IF_CHANGED = {"n_distractors": (0, 3), "occluders": (0, 0)}
+"""SplitSpec fields added after marker version 2: stamped only when they differ from these
+defaults, so that the splits rendered before them stay valid caches."""
+
+
+def _stamp(spec: SplitSpec) -> dict[str, Any]:
+    doc = asdict(spec)
+    for key, default in _STAMPED_IF_CHANGED.items():
+        if doc[key] == default:
+            del doc[key]
+    return {"version": MARKER_VERSION, **doc}
 
 
 def _write_json(path: Path, doc: dict[str, Any]) -> None:
@@ -89,7 +106,7 @@ def ensure_split(data_dir: Path, spec: SplitSpec, progress: bool = True) -> bool
     from so3pose.data.synth import SynthConfig, synthesize
 
     marker = data_dir / spec.split / MARKER
-    stamp = {"version": MARKER_VERSION, **asdict(spec)}
+    stamp = _stamp(spec)
     if _marker_matches(marker, stamp):
         return True
     marker.unlink(missing_ok=True)
@@ -103,6 +120,8 @@ def ensure_split(data_dir: Path, spec: SplitSpec, progress: bool = True) -> bool
         rotations=spec.rotations,
         noise=spec.noise,
         distance=spec.distance,
+        n_distractors=spec.n_distractors,
+        occluders=spec.occluders,
     )
     synthesize(spec.objects, data_dir, cfg, distractors=spec.distractors, progress=progress)
     _write_json(marker, stamp)
