@@ -139,7 +139,7 @@ class EvalConfig:
     out: str
     split: str = "test"
     targets: str | None = None
-    """BOP targets json; ``None``: ``test_targets_bop19.json`` of the dataset when present."""
+    """BOP targets json; ``None``: the split's (``bop.default_targets``) when present."""
     icp: bool = False
     search: bool = False
     """Model-based multi-start ICP after the network (``so3pose.geometry.pose_search``)."""

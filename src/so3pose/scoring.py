@@ -3,8 +3,9 @@
 Protocol (DESIGN §5, and the BOP 2019 evaluation of bop_toolkit ``eval_calc_errors.py`` /
 ``eval_calc_scores.py`` / ``pose_matching.py`` with ``visib_gt_min = -1``, ``n_top = -1``):
 
-- Targets: ``test_targets_bop19.json`` (``targets_path``, else ``<dataset>/test_targets_bop19.json``
-  for the ``test`` split when present, else every ground-truth instance of the split).
+- Targets: ``targets_path``, else the split's BOP19 targets file when present
+  (``<dataset>/<split>_targets_bop19.json``, or ``test_targets_bop19.json`` for a ``test*``
+  split), else every ground-truth instance of the split.
 - Per target (scene, image, object, inst_count k): the k most visible ground-truth instances of
   the object (``visib_fract``, ties in file order) are the valid ones; the k highest-scoring
   estimates are considered (missing ones are failures, never skipped).
@@ -104,11 +105,12 @@ def _targets_from_gt(dataset_dir: Path, split: str) -> list[bop.Target]:
 def resolve_targets(
     dataset_dir: Path, split: str, targets_path: str | Path | None
 ) -> list[bop.Target]:
-    """Targets from ``targets_path``, else the dataset's bop19 file (test split), else all GT."""
+    """Targets from ``targets_path``, else the split's bop19 file
+    (:func:`so3pose.data.bop.default_targets`), else every ground-truth instance."""
     if targets_path is not None:
         return bop.load_targets(targets_path)
-    default = Path(dataset_dir) / "test_targets_bop19.json"
-    if split == "test" and default.is_file():
+    default = bop.default_targets(dataset_dir, split)
+    if default is not None:
         return bop.load_targets(default)
     return _targets_from_gt(Path(dataset_dir), split)
 

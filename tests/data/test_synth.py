@@ -267,3 +267,25 @@ def test_bad_clutter_options_one_line_error(tmp_path, capsys, args, message):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err and "Traceback" not in err
     assert not (tmp_path / "bad").exists()
+
+
+def test_two_test_splits_keep_their_own_targets(tmp_path):
+    from so3pose import scoring
+
+    out = tmp_path / "two"
+    small = ["--size", "60x80", "--quiet", "--obj-ids", "1,2,3", "--objects-per-image", "2-3"]
+    assert main(["synth", "--out", str(out), "--split", "test", "--images", "2", *small]) == 0
+    first = (out / "test_targets_bop19.json").read_bytes()
+    args = ["--split", "test_b", "--images", "3", "--seed", "4", *small]
+    assert main(["synth", "--out", str(out), *args]) == 0
+    assert (out / "test_targets_bop19.json").read_bytes() == first  # not overwritten
+    own = bop.load_targets(out / "test_b_targets_bop19.json")
+    assert {t.im_id for t in own} == {0, 1, 2}
+    assert bop.default_targets(out, "test_b") == out / "test_b_targets_bop19.json"
+    assert scoring.resolve_targets(out, "test_b", None) == own
+    assert scoring.resolve_targets(out, "test", None) == bop.load_targets(
+        out / "test_targets_bop19.json"
+    )
+    # a BOP split type without its own file (test_primesense) falls back to the dataset's
+    assert bop.default_targets(out, "test_primesense") == out / "test_targets_bop19.json"
+    assert bop.default_targets(out, "train") is None

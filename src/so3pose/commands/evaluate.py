@@ -17,7 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--targets",
         default=None,
         metavar="FILE",
-        help="BOP targets json (default: test_targets_bop19.json when present)",
+        help="BOP targets json (default: <dataset>/<split>_targets_bop19.json, or "
+        "test_targets_bop19.json for a test* split, when present)",
     )
     parser.add_argument("--icp", action="store_true", help="refine poses with ICP")
     parser.add_argument(

@@ -20,8 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--targets",
         default=None,
-        help="targets JSON (default: <dataset>/test_targets_bop19.json for the test split when "
-        "present, else every ground-truth instance)",
+        help="targets JSON (default: <dataset>/<split>_targets_bop19.json, or "
+        "test_targets_bop19.json for a test* split, when present, else every ground-truth "
+        "instance)",
     )
     parser.add_argument(
         "--symmetric-ids",

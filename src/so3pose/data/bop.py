@@ -447,6 +447,24 @@ def write_scene_gt_info(path: PathLike, scene_gt_info: dict[int, list[dict]]) ->
 # --------------------------------------------------------------------------------------------
 
 
+def targets_file(dataset_dir: PathLike, split: str) -> Path:
+    """Where the BOP19 targets of ``split`` are written: ``test_targets_bop19.json`` for the
+    ``test`` split (BOP's name), ``<split>_targets_bop19.json`` for any other, so that two test
+    splits of one dataset (e.g. ``test`` and ``test_occluded``) never share a file."""
+    return Path(dataset_dir) / f"{split}_targets_bop19.json"
+
+
+def default_targets(dataset_dir: PathLike, split: str) -> Path | None:
+    """The targets file that goes with ``split``, or ``None``: ``<split>_targets_bop19.json``
+    when present, else for a split named ``test*`` (BOP split types such as
+    ``test_primesense``) the dataset's ``test_targets_bop19.json``."""
+    own = targets_file(dataset_dir, split)
+    if own.is_file():
+        return own
+    shared = Path(dataset_dir) / "test_targets_bop19.json"
+    return shared if split.startswith("test") and shared.is_file() else None
+
+
 def load_targets(path: PathLike) -> list[Target]:
     """Read ``test_targets_bop19.json`` (list of {scene_id, im_id, obj_id, inst_count})."""
     path = Path(path)

@@ -17,8 +17,10 @@ pixel's ray hits first (BOP's calc_gt_info estimates the same from depth with a 
 ``mask`` holds the unoccluded silhouette; visib_fract, px_count_all and bbox_obj count the
 silhouette also outside the image, as BOP.
 
-Test targets (``test_targets_bop19.json``): as BOP (bop_toolkit ``get_im_targets`` with
-``visib_gt_min = 0.1``), the instances with visib_fract >= 0.1, counted per image and object.
+Test targets of a ``test*`` split (``test_targets_bop19.json`` for ``test``,
+``<split>_targets_bop19.json`` for another: :func:`so3pose.data.bop.targets_file`): as BOP
+(bop_toolkit ``get_im_targets`` with ``visib_gt_min = 0.1``), the instances with visib_fract
+>= 0.1, counted per image and object.
 """
 
 import contextlib
@@ -474,5 +476,5 @@ def synthesize(
                     counts[int(i)] = counts.get(int(i), 0) + 1
             targets += [bop.Target(scene_id, im, i, c) for i, c in sorted(counts.items())]
     if cfg.split.startswith("test"):
-        bop.write_targets(out_dir / "test_targets_bop19.json", targets)
+        bop.write_targets(bop.targets_file(out_dir, cfg.split), targets)
     return out_dir

@@ -31,12 +31,13 @@ FLUSH_EVERY = 25
 
 
 def _targets_path(cfg: EvalConfig) -> Path | None:
+    from so3pose.data import bop
+
     if cfg.targets is not None:
         if not Path(cfg.targets).is_file():
             raise So3poseError(f"--targets: file not found: {cfg.targets}")
         return Path(cfg.targets)
-    default = Path(cfg.dataset) / "test_targets_bop19.json"
-    return default if cfg.split.startswith("test") and default.is_file() else None
+    return bop.default_targets(cfg.dataset, cfg.split)
 
 
 def _overlay(batch: dict[str, Any], poses, est) -> np.ndarray:
