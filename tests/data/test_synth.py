@@ -145,12 +145,18 @@ def test_noise_and_upper_rotations(tmp_path):
         (["--objects-per-image", "3-9"], "objects-per-image"),
         (["--objects", "/nonexistent/models"], "models_info.json"),
         (["--images", "x"], "--images"),
+        (["--occluders", "2"], "--occluders"),
+        (["--occluders", "3-1"], "--occluders"),
+        (["--distractors-per-image", "x-1"], "--distractors-per-image"),
+        (["--distractors-per-image", "3-1"], "--distractors-per-image"),
+        (["--objects-per-image", "4-2"], "--objects-per-image"),
     ],
 )
 def test_bad_input_one_line_error(tmp_path, capsys, args, message):
     assert main(["synth", "--out", str(tmp_path / "bad"), "--quiet", *args]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err and "Traceback" not in err
+    assert not (tmp_path / "bad").exists()
 
 
 def test_models_dir_and_distractors(shared_data, tmp_path):
@@ -250,23 +256,6 @@ def test_occluder_and_distractor_options(tmp_path, shared_data):
     # the default is not stamped, so splits rendered before the option still match
     assert main(["synth", "--out", str(tmp_path / "plain"), *args]) == 0
     assert "occluders" not in bop.load_json(tmp_path / "plain" / "train" / ".synth_config.json")
-
-
-@pytest.mark.parametrize(
-    "args, message",
-    [
-        (["--occluders", "2"], "--occluders"),
-        (["--occluders", "3-1"], "--occluders"),
-        (["--distractors-per-image", "x-1"], "--distractors-per-image"),
-        (["--distractors-per-image", "3-1"], "--distractors-per-image"),
-        (["--objects-per-image", "4-2"], "--objects-per-image"),
-    ],
-)
-def test_bad_clutter_options_one_line_error(tmp_path, capsys, args, message):
-    assert main(["synth", "--out", str(tmp_path / "bad"), "--quiet", *args]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and message in err and "Traceback" not in err
-    assert not (tmp_path / "bad").exists()
 
 
 def test_two_test_splits_keep_their_own_targets(tmp_path):

@@ -170,28 +170,13 @@ def _look_at(cam_pos: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray
     return Rz @ np.stack([x, y, z])
 
 
-def _place(rng, hulls: list[np.ndarray], rotations: str):
-    """World poses (R, t) of objects resting on z = 0 in a cluster, little interpenetration."""
-    placed: list[tuple[np.ndarray, float]] = []
-    poses = []
-    spread = 0.04 + 0.03 * len(hulls)
-    for hull in hulls:
-        if rotations == "uniform":
-            R = random_rotmat(rng=rng)
-        else:
-            a = rng.uniform(0, 2 * np.pi)
-            R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
-        p = hull @ R.T
-        centre = (p[:, :2].max(0) + p[:, :2].min(0)) / 2
-        radius = float(np.linalg.norm(p[:, :2] - centre, axis=1).max())
-        for k in range(60):
-            xy = rng.uniform(-spread, spread, 2) * (1 + k / 20)
-            if all(np.linalg.norm(xy - q) >= 0.75 * (radius + r) for q, r in placed):
-                break
-        placed.append((xy, radius))
-        t = np.array([*(xy - centre), -p[:, 2].min() + 5e-4])
-        poses.append((R, t))
-    return poses
+def _resting_rotation(rng, rotations: str) -> np.ndarray:
+    """(3, 3) object-to-world rotation: Haar-uniform (``uniform``) or upright with a uniform
+    yaw (``upper``)."""
+    if rotations == "uniform":
+        return random_rotmat(rng=rng)
+    a = rng.uniform(0, 2 * np.pi)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
 
 
 def _footprint(hull: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, float]:
@@ -201,17 +186,31 @@ def _footprint(hull: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarr
     return centre, float(np.linalg.norm(p - centre, axis=1).max())
 
 
+def _place(rng, hulls: list[np.ndarray], rotations: str):
+    """World poses (R, t) of objects resting on z = 0 in a cluster, little interpenetration."""
+    placed: list[tuple[np.ndarray, float]] = []
+    poses = []
+    spread = 0.04 + 0.03 * len(hulls)
+    for hull in hulls:
+        R = _resting_rotation(rng, rotations)
+        centre, radius = _footprint(hull, R, np.zeros(3))
+        for k in range(60):
+            xy = rng.uniform(-spread, spread, 2) * (1 + k / 20)
+            if all(np.linalg.norm(xy - q) >= 0.75 * (radius + r) for q, r in placed):
+                break
+        placed.append((xy, radius))
+        t = np.array([*(xy - centre), -(hull @ R.T)[:, 2].min() + 5e-4])
+        poses.append((R, t))
+    return poses
+
+
 def _place_occluder(rng, hull: np.ndarray, gt_world, gt_hulls, cam_pos: np.ndarray, cfg):
     """World pose (R, t) of one clutter object resting on the table in front of a random GT
     object: from its footprint towards the camera's foot point by 0.4-1.0 x the two footprint
     radii, up to half its radius aside, so that it hides the lower part of it in the image."""
     j = int(rng.integers(len(gt_world)))
     c_j, r_j = _footprint(gt_hulls[j], *gt_world[j])
-    if cfg.rotations == "uniform":
-        R = random_rotmat(rng=rng)
-    else:
-        a = rng.uniform(0, 2 * np.pi)
-        R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+    R = _resting_rotation(rng, cfg.rotations)
     c, r = _footprint(hull, R, np.zeros(3))
     toward = cam_pos[:2] - c_j
     toward /= max(float(np.linalg.norm(toward)), 1e-9)
