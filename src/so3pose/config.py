@@ -51,6 +51,10 @@ class TrainConfig:
     """Resize the RGB image by this factor before the network (points keep full resolution)."""
     depth_fill: bool = False
     """Fill depth holes (morphological completion) before sampling points."""
+    drop_plane: bool = True
+    """Sample the points off each frame's dominant plane (the table): on tabletop frames most
+    points then fall on the objects (``so3pose.data.sampling``); inference uses the run's
+    setting."""
     lr_schedule: str = "cyclic"
     """``cyclic`` (triangular, FFB6D) or ``cosine``."""
     lr_min: float = 1e-5
@@ -156,6 +160,9 @@ class EvalConfig:
     max_frames: int | None = None
     points: int | None = None
     """Points sampled per frame; ``None``: the training run's ``n_points``."""
+    drop_plane: bool | None = None
+    """Sample off the dominant plane; ``None``: as the training run (runs before this option:
+    off)."""
 
 
 @dataclass
@@ -181,3 +188,6 @@ class PredictConfig:
     """Exported ONNX file for ``backend="onnx"`` (None: exported on first use)."""
     points: int | None = None
     """Points sampled per frame; ``None``: the training run's ``n_points``."""
+    drop_plane: bool | None = None
+    """Sample off the dominant plane; ``None``: as the training run (runs before this option:
+    off)."""

@@ -57,6 +57,7 @@ class Estimator:
         n_points: int,
         image_scale: float = 1.0,
         depth_fill: bool = False,
+        drop_plane: bool = False,
         device: str | torch.device = "cpu",
         seed: int = 0,
         diameters: Mapping[int, float] | None = None,
@@ -76,6 +77,7 @@ class Estimator:
         self.points_per_pass = int(n_points)
         self.image_scale = float(image_scale)
         self.depth_fill = bool(depth_fill)
+        self.drop_plane = bool(drop_plane)
         self.seed = seed
         self.diameters = dict(diameters or {})
         self.symmetric_ids = [int(i) for i in symmetric_ids]
@@ -108,6 +110,7 @@ class Estimator:
             n_points=n_points,
             image_scale=float(train_cfg.get("image_scale", 1.0)),
             depth_fill=bool(train_cfg.get("depth_fill", False)),
+            drop_plane=bool(train_cfg.get("drop_plane", False)),
             device=resolve_device(device),
             seed=int(train_cfg.get("seed", 0)),
             diameters={int(k): float(v) for k, v in ckpt.get("diameters", {}).items()},
@@ -134,7 +137,7 @@ class Estimator:
         frame = Frame(0, 0, np.asarray(rgb, np.uint8), depth, np.asarray(K, np.float64), [])
         rng = np.random.default_rng(self.seed)
         sample = make_sample(frame, self.obj_ids, self.keypoints_dict, self.n_points, rng,
-                             self.image_scale)  # fmt: skip
+                             self.image_scale, drop_plane=self.drop_plane)  # fmt: skip
         if with_depth:
             sample.update(depth_entries(depth, np.asarray(K, np.float64)))
         batch = collate([sample])

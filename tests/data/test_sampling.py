@@ -146,3 +146,109 @@ def test_target_errors(frame, rng):
         sampling.build_targets(s["points"], s["pix_full"], no_mask, [1], KEYPOINTS)
     with pytest.raises(So3poseError):
         sampling.scaled_size(10, 10, 0.0)
+
+
+# --- support plane and even sampling -------------------------------------------------------
+
+K_VGA = np.array([[572.0, 0.0, 320.0], [0.0, 572.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def _table_scene(small=(400, 300, 12), big=(100, 80, 100)):
+    """640x480 depth of a tilted table (1.0-1.5 m) with a big box and a small far object.
+
+    Returns (depth, small object's (M,) flat pixels). The boxes are fronto-parallel patches 5 cm
+    in front of the table (the small one ``12 x 12`` pixels, about 2.5 cm at 1.2 m).
+    """
+    H, W = 480, 640
+    v, u = np.mgrid[0:H, 0:W]
+    y = (v + 0.5 - K_VGA[1, 2]) / K_VGA[1, 1]
+    depth = 1.2 / (1.0 + 0.5 * y)  # the plane through (0, 0, 1.2) with normal ~ (0, 0.5, 1)
+    for u0, v0, s in (small, big):
+        if s == 0:
+            continue
+        depth[v0 : v0 + s, u0 : u0 + s] = depth[v0 : v0 + s, u0 : u0 + s].min() - 0.05
+    u0, v0, s = small
+    obj = (np.arange(v0, v0 + s)[:, None] * W + np.arange(u0, u0 + s)[None]).reshape(-1)
+    return depth.astype(np.float32), obj
+
+
+def test_plane_distance_image_equals_distances_of_backprojected_points(rng):
+    from so3pose.geometry import backproject_pixels
+    from so3pose.geometry.plane import Plane, plane_distances
+
+    depth = rng.uniform(0.5, 2.0, (30, 40)).astype(np.float32)
+    K = np.array([[50.0, 0.7, 20.0], [0.0, 55.0, 14.0], [0.0, 0.0, 1.0]])  # with skew
+    pix = np.arange(depth.size)
+    plane = Plane(np.array([0.3, -0.4, np.sqrt(0.75)]), -1.1, 1.0)
+    expected = plane_distances(backproject_pixels(depth, K, pix), plane)
+    got = sampling.plane_distance_image(depth, K, plane).reshape(-1)
+    np.testing.assert_allclose(got, expected, atol=1e-5)  # float32 image
+
+
+def test_off_plane_pixels_drop_the_table_only(rng):
+    depth, obj = _table_scene()
+    pix = np.flatnonzero(depth > 0)
+    kept = sampling.off_plane_pixels(depth, K_VGA, pix, rng)
+    assert set(obj.tolist()) <= set(kept.tolist())
+    assert len(kept) == len(obj) + 100 * 100  # the two boxes, nothing of the table
+
+
+def test_off_plane_pixels_keep_all_without_a_dominant_plane(rng):
+    depth = rng.uniform(0.5, 2.0, (120, 160)).astype(np.float32)  # no plane at all
+    pix = np.flatnonzero(depth > 0)
+    np.testing.assert_array_equal(sampling.off_plane_pixels(depth, K_VGA, pix, rng), pix)
+    table, _ = _table_scene(small=(0, 0, 0), big=(0, 0, 0))  # nothing but the table
+    pix = np.flatnonzero(table > 0)
+    np.testing.assert_array_equal(sampling.off_plane_pixels(table, K_VGA, pix, rng), pix)
+
+
+def test_small_far_object_receives_points_with_drop_plane():
+    depth, obj = _table_scene()
+    on_obj = {True: [], False: []}
+    for seed in range(20):
+        for drop in (True, False):
+            s = sampling.sample_points(depth, K_VGA, 1024, np.random.default_rng(seed),
+                                       drop_plane=drop)  # fmt: skip
+            on_obj[drop].append(int(np.isin(s["pix_full"], obj).sum()))
+    # 144 of 10144 off-plane pixels: 14.5 points expected, evenly spread -> 14 or 15
+    assert min(on_obj[True]) >= 13
+    # the uniform draw over the whole frame (0.48 expected) leaves it below the 3 points a
+    # pose needs in most draws: this is what the option fixes
+    assert np.mean(np.array(on_obj[False]) >= 3) < 0.2
+
+
+def test_choose_evenly_is_uniform_per_pixel_and_even_per_region():
+    W, H = 64, 48
+    pix = np.arange(W * H)[::3]  # 1024 pixels
+    n = 128
+    counts = np.zeros(len(pix))
+    # a 10 x 10 pixel region not aligned with the Z-order blocks: 33 pixels, 4.1 points
+    region = np.isin(pix, (np.arange(10, 20)[:, None] * W + np.arange(30, 40)).reshape(-1))
+    even, uniform = [], []
+    for seed in range(400):
+        idx = sampling.choose_evenly(pix, W, n, np.random.default_rng(seed))
+        assert idx.shape == (n,) and len(np.unique(idx)) == n
+        counts[idx] += 1
+        even.append(int(region[idx].sum()))
+        uniform.append(
+            int(region[sampling.choose_indices(len(pix), n, np.random.default_rng(seed))].sum())
+        )
+    # inclusion probability n / M = 1/8 for every pixel (400 draws: 50 +- 7)
+    assert abs(counts.mean() - 50) < 1e-9 and counts.min() > 25 and counts.max() < 80
+    assert abs(np.mean(even) - region.sum() * n / len(pix)) < 0.2
+    # the region's count varies far less than under a uniform draw, and is never 0
+    assert min(even) >= 2 and min(uniform) == 0
+    assert np.var(even) < 0.5 * np.var(uniform)
+    # fewer pixels than points: every pixel used, as choose_indices
+    few = sampling.choose_evenly(pix[:10], W, 25, np.random.default_rng(0))
+    assert np.bincount(few, minlength=10).min() >= 2
+
+
+def test_morton_codes_interleave_bits():
+    rng = np.random.default_rng(3)
+    u, v = rng.integers(0, 2**16, 50), rng.integers(0, 2**16, 50)
+    expected = [
+        sum(((int(a) >> b) & 1) << (2 * b) | ((int(c) >> b) & 1) << (2 * b + 1) for b in range(16))
+        for a, c in zip(u, v, strict=True)
+    ]
+    assert sampling._morton_codes(u, v).tolist() == expected

@@ -28,3 +28,10 @@ def add_runtime_arguments(parser: argparse.ArgumentParser) -> None:
         "passes over disjoint samples of the training count (small objects get more points), "
         "at proportional network time",
     )
+    parser.add_argument(
+        "--drop-plane",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="sample the points off the frame's dominant plane, the table (default: as in "
+        "training)",
+    )

@@ -69,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
         symmetric_ids=parse_int_list(args.symmetric_ids, "--symmetric-ids"),
         max_frames=args.max_frames,
         points=args.points,
+        drop_plane=args.drop_plane,
     )
     evaluate(cfg)
     return 0

@@ -59,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
         backend=args.backend,
         onnx=args.onnx,
         points=args.points,
+        drop_plane=args.drop_plane,
     )
     poses = predict(cfg)
     print(f"{len(poses)} pose(s) written to {cfg.out}")

@@ -51,6 +51,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="fill depth holes before sampling (as the paper on YCB-V)",
     )
+    parser.add_argument(
+        "--drop-plane",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="sample the points off each frame's dominant plane, the table (default: on)",
+    )
     parser.add_argument("--lr-schedule", default="cyclic", choices=("cyclic", "cosine"))
     parser.add_argument("--lr-min", type=float, default=1e-5)
     parser.add_argument("--lr-max", type=float, default=1e-3)
@@ -146,6 +152,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         n_points=args.points,
         image_scale=args.image_scale,
         depth_fill=args.depth_fill,
+        drop_plane=args.drop_plane,
         lr_schedule=args.lr_schedule,
         lr_min=args.lr_min,
         lr_max=args.lr_max,

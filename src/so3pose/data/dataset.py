@@ -54,8 +54,11 @@ def make_sample(
     rng: np.random.Generator,
     image_scale: float = 1.0,
     min_points: int = MIN_VALID_POINTS,
+    drop_plane: bool = False,
 ) -> dict[str, Any]:
     """One training sample (torch tensors, no batch dim) from a frame.
+
+    ``drop_plane``: draw the points off the frame's dominant plane (``so3pose.data.sampling``).
 
     Returns:
         dict with ``rgb (3,H',W')``, ``points (N,3)``, ``normals (N,3)``, ``pix_idx (N,)``,
@@ -65,7 +68,7 @@ def make_sample(
     Raises:
         TooFewPoints: fewer than ``min_points`` valid depth pixels.
     """
-    s = sample_points(frame.depth, frame.K, n_points, rng, min_points, image_scale)
+    s = sample_points(frame.depth, frame.K, n_points, rng, min_points, image_scale, drop_plane)
     tg = build_targets(s["points"], s["pix_full"], frame.instances, obj_ids, keypoints)
     H, W = frame.depth.shape
     rgb = resize_rgb(frame.rgb, image_scale)
@@ -110,6 +113,8 @@ class PoseDataset(Dataset):
         depth_fill: fill depth holes first (``so3pose.data.depth_fill.fill_depth``); one bool
             or one per split.
         min_points: frames with fewer valid depth pixels are skipped.
+        drop_plane: draw the points off each frame's dominant plane (the table; see
+            ``so3pose.data.sampling``).
         with_depth: also return the depth image (``depth (H, W)`` metres and ``K_depth``),
             which the model-based pose search needs (``so3pose.pose``, ``search=True``).
 
@@ -129,6 +134,7 @@ class PoseDataset(Dataset):
         depth_fill: bool | list[bool] = False,
         min_points: int = MIN_VALID_POINTS,
         with_depth: bool = False,
+        drop_plane: bool = False,
     ) -> None:
         if not obj_ids:
             raise So3poseError("PoseDataset: obj_ids is empty")
@@ -145,6 +151,7 @@ class PoseDataset(Dataset):
         self.keypoints = {o: keypoints[o] for o in self.obj_ids}
         self.n_points = int(n_points)
         self.with_depth = bool(with_depth)
+        self.drop_plane = bool(drop_plane)
         self.augment = self._per_split(augment, "augment")
         self.depth_fill = self._per_split(depth_fill, "depth_fill")
         self.seed = int(seed)
@@ -199,7 +206,7 @@ class PoseDataset(Dataset):
             frame.depth = fill_depth(frame.depth)
         sample = make_sample(
             frame, self.obj_ids, self.keypoints, self.n_points, rng, self.image_scale,
-            self.min_points,
+            self.min_points, self.drop_plane,
         )  # fmt: skip
         if self.with_depth:
             sample.update(depth_entries(frame.depth, frame.K))

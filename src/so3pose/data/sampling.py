@@ -13,6 +13,15 @@ objects not in ``obj_ids``), and the offsets ``kp_ofst[k, p] = p - (R kp_k + t)`
 ``ctr_ofst[0, p] = p - (R ctr + t)`` to the keypoints of its own instance; offsets are 0 on
 background. Votes are recovered as ``p - offset``.
 
+Support plane: with ``drop_plane`` the dominant plane of the frame (the table) is found by RANSAC
+(:func:`so3pose.geometry.plane.fit_dominant_plane` on a random subset of the valid pixels) and
+its pixels within ``PLANE_THRESHOLD`` of it are left out before the ``n_points`` are drawn, so
+that the points fall on the objects: on 640x480 LM-O renders the table holds a median 89 % of
+the valid pixels, and a uniform draw of 1024 points misses one target in ten. The plane is
+dropped only when it holds at least ``MIN_PLANE_FRACTION`` of the valid pixels and at least
+``min_points`` pixels stay; otherwise every valid pixel is kept. Training and inference use the
+same rule (``TrainConfig.drop_plane``, stored with the run).
+
 Image scale: with ``image_scale != 1`` only the RGB image is resized (``cv2.INTER_AREA``) and K
 scaled to match it; points, normals and labels still come from the full-resolution depth and
 masks (exact geometry), and ``pix_idx`` indexes the *resized* RGB image: a point of full-res
@@ -26,8 +35,14 @@ import numpy as np
 
 from so3pose.errors import So3poseError
 from so3pose.geometry import backproject_depth, backproject_pixels, normals_at_pixels
+from so3pose.geometry.plane import Plane, fit_dominant_plane
 
 MIN_VALID_POINTS = 400
+PLANE_THRESHOLD = 0.01
+"""Pixels within this distance (metres) of the support plane are dropped with ``drop_plane``:
+above the sensor noise of the table at 1.5 m, and 1 cm of the objects' feet."""
+MIN_PLANE_FRACTION = 0.3
+"""The dominant plane is dropped only when it holds at least this share of the valid pixels."""
 
 
 class TooFewPoints(So3poseError):
@@ -47,6 +62,42 @@ def choose_indices(n_valid: int, n_points: int, rng: np.random.Generator) -> np.
         return rng.choice(n_valid, size=n_points, replace=False).astype(np.int64)
     perm = rng.permutation(n_valid).astype(np.int64)
     return np.resize(perm, n_points)
+
+
+def _morton_codes(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Z-order (Morton) codes of pixel coordinates (< 2**16 each): bits of u and v interleaved."""
+
+    def spread(x: np.ndarray) -> np.ndarray:
+        x = x.astype(np.uint64) & np.uint64(0xFFFF)
+        for shift, mask in ((8, 0x00FF00FF), (4, 0x0F0F0F0F), (2, 0x33333333), (1, 0x55555555)):
+            x = (x | (x << np.uint64(shift))) & np.uint64(mask)
+        return x
+
+    return spread(u) | (spread(v) << np.uint64(1))
+
+
+def choose_evenly(pix: np.ndarray, W: int, n_points: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices into ``pix`` (M,) spread evenly over the image: systematic sampling on a Z-order.
+
+    The pixels are ordered along the Z-order curve of their (u, v) and every (M / n)-th one is
+    taken from a random start, so each pixel is chosen with the same probability n / M as in a
+    uniform draw, but every compact image region of m pixels gets m n / M points up to about
+    one (a uniform draw scatters that count binomially: a region worth 4 points gets none with
+    probability 2 %). The chosen indices are returned in random order, so consecutive slices are
+    still random subsets (``Estimator`` runs passes over slices). With ``M < n`` all pixels are
+    repeated as in :func:`choose_indices`.
+
+    Returns:
+        (n_points,) int64 indices into ``pix``.
+    """
+    m = len(pix)
+    if m < n_points:
+        return choose_indices(m, n_points, rng)
+    v, u = np.divmod(pix, W)
+    order = np.argsort(_morton_codes(u, v), kind="stable")
+    step = m / n_points
+    pos = np.floor(rng.uniform(0.0, step) + step * np.arange(n_points)).astype(np.int64)
+    return rng.permutation(order[np.minimum(pos, m - 1)]).astype(np.int64)
 
 
 def scaled_size(H: int, W: int, image_scale: float) -> tuple[int, int]:
@@ -87,6 +138,57 @@ def scale_pixel_index(pix: np.ndarray, H: int, W: int, image_scale: float) -> np
     return v2 * W2 + u2
 
 
+def plane_distance_image(depth: np.ndarray, K: np.ndarray, plane: Plane) -> np.ndarray:
+    """Signed distances (H, W) float32, metres, of every pixel's back-projected point to ``plane``.
+
+    Equal to ``plane_distances(backproject_pixels(depth, K, pix), plane)`` at each pixel, computed
+    without forming the points: ``z (n . ray(u, v)) + d``, where ``n . ray`` of the pixel-centre
+    ray is a sum of a row term and a column term. Pixels without depth get ``d``.
+    """
+    H, W = depth.shape
+    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    n = plane.normal
+    y = (np.arange(H) + 0.5 - cy) / fy
+    row = (n[1] - n[0] * s / fx) * y + n[2]  # (H,)
+    col = n[0] * (np.arange(W) + 0.5 - cx) / fx  # (W,)
+    ray = (row[:, None] + col[None, :]).astype(np.float32)
+    return depth.astype(np.float32, copy=False) * ray + np.float32(plane.offset)
+
+
+def off_plane_pixels(
+    depth: np.ndarray,
+    K: np.ndarray,
+    pix: np.ndarray,
+    rng: np.random.Generator,
+    min_keep: int = MIN_VALID_POINTS,
+    threshold: float = PLANE_THRESHOLD,
+) -> np.ndarray:
+    """The valid pixels ``pix`` (M,) that are not on the frame's dominant plane.
+
+    Args:
+        depth: (H, W) depth in metres; K: (3, 3); pix: (M,) increasing flat indices of the
+            valid pixels of ``depth``.
+
+    Returns:
+        (M',) int64 flat pixel indices, a subset of ``pix`` in the same order: those farther
+        than ``threshold`` from the RANSAC plane, or all of ``pix`` when the plane holds under
+        ``MIN_PLANE_FRACTION`` of them or fewer than ``min_keep`` would stay.
+    """
+    K = np.asarray(K, np.float64)
+    n_fit = min(len(pix), 2048)
+    fit_pix = pix[rng.choice(len(pix), n_fit, replace=False)] if len(pix) > n_fit else pix
+    plane = fit_dominant_plane(backproject_pixels(depth, K, fit_pix), threshold, rng)
+    if plane is None or plane.inlier_fraction < MIN_PLANE_FRACTION:
+        return pix
+    far = np.abs(plane_distance_image(depth, K, plane)).reshape(-1) >= threshold
+    valid = np.zeros(depth.size, dtype=bool)
+    valid[pix] = True
+    kept = np.flatnonzero(far & valid)
+    if len(kept) < min_keep or len(kept) > (1.0 - MIN_PLANE_FRACTION) * len(pix):
+        return pix
+    return kept
+
+
 def sample_points(
     depth: np.ndarray,
     K: np.ndarray,
@@ -94,6 +196,7 @@ def sample_points(
     rng: np.random.Generator,
     min_points: int = MIN_VALID_POINTS,
     image_scale: float = 1.0,
+    drop_plane: bool = False,
 ) -> dict[str, Any]:
     """Sample ``n_points`` camera-frame points with normals from a depth image.
 
@@ -104,12 +207,14 @@ def sample_points(
         rng: random generator (the choice of points).
         min_points: fewer valid pixels than this raise :class:`TooFewPoints`.
         image_scale: scale of the RGB image the ``pix_idx`` refer to (see the module doc).
+        drop_plane: leave the pixels of the dominant plane out (see the module doc).
 
     Returns:
         dict with ``points`` (N, 3) float64 camera frame, metres; ``normals`` (N, 3) float32
         unit normals towards the camera (0 where none could be estimated); ``pix_full`` (N,)
         int64 flat index ``v * W + u`` into the depth image; ``pix_idx`` (N,) int64 flat index
-        into the (resized) RGB image; ``n_valid`` number of valid depth pixels.
+        into the (resized) RGB image; ``n_valid`` number of valid depth pixels; ``n_kept`` the
+        number of pixels the points were drawn from (``n_valid`` less the plane's).
     """
     if n_points < 1:
         raise So3poseError(f"n_points must be positive, got {n_points}")
@@ -119,8 +224,13 @@ def sample_points(
     pix = np.flatnonzero(np.isfinite(d) & (d > 0))  # the pixels backproject_depth keeps
     if len(pix) < min_points:
         raise TooFewPoints(f"only {len(pix)} valid depth points (fewer than {min_points})")
-    sel = choose_indices(len(pix), n_points, rng)
+    n_valid = len(pix)
     H, W = d.shape
+    if drop_plane:
+        pix = off_plane_pixels(d, K, pix, rng, min_keep=min_points)
+        sel = choose_evenly(pix, W, n_points, rng)
+    else:
+        sel = choose_indices(len(pix), n_points, rng)
     pix_full = pix[sel].astype(np.int64)
     # Only the sampled pixels are back-projected and get normals (same values as the
     # full-image functions, a fraction of their cost at 640x480).
@@ -129,7 +239,8 @@ def sample_points(
         "normals": normals_at_pixels(d, K, pix_full),
         "pix_full": pix_full,
         "pix_idx": scale_pixel_index(pix_full, H, W, image_scale),
-        "n_valid": len(pix),
+        "n_valid": n_valid,
+        "n_kept": len(pix),
     }
 
 

@@ -100,6 +100,8 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
     from so3pose.runtime_onnx import load_estimator
 
     est = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx, n_points=cfg.points)
+    if cfg.drop_plane is not None:
+        est.drop_plane = cfg.drop_plane
     split = BopSplit(dataset, cfg.split, targets_path=targets)
     data = PoseDataset(
         [split],
@@ -110,6 +112,7 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
         seed=est.seed,
         image_scale=est.image_scale,
         depth_fill=est.depth_fill,
+        drop_plane=est.drop_plane,
         with_depth=any(m.get("search", False) for m in modes.values()),
     )
     n_frames = len(data) if cfg.max_frames is None else min(len(data), cfg.max_frames)

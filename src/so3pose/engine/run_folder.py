@@ -149,7 +149,9 @@ def build_datasets(cfg: TrainConfig, run: RunInfo):
     from so3pose.data.dataset import PoseDataset
 
     n_points = cfg.resolved_n_points
-    common: dict[str, Any] = dict(image_scale=cfg.image_scale, depth_fill=cfg.depth_fill)
+    common: dict[str, Any] = dict(
+        image_scale=cfg.image_scale, depth_fill=cfg.depth_fill, drop_plane=cfg.drop_plane
+    )
     train_splits_ = [BopSplit(d, s) for d, s in run.splits]
     train_set = PoseDataset(
         train_splits_, run.obj_ids, run.keypoints, n_points, augment=cfg.augment,
