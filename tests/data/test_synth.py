@@ -1,5 +1,6 @@
 """``so3pose synth``: complete BOP output that the BOP readers read back exactly; determinism."""
 
+import json
 import zlib
 from pathlib import Path
 
@@ -150,6 +151,8 @@ def test_noise_and_upper_rotations(tmp_path):
         (["--distractors-per-image", "x-1"], "--distractors-per-image"),
         (["--distractors-per-image", "3-1"], "--distractors-per-image"),
         (["--objects-per-image", "4-2"], "--objects-per-image"),
+        (["--camera", "/nonexistent/camera.json"], "--camera"),
+        (["--sensor", "kinect"], "--sensor"),
     ],
 )
 def test_bad_input_one_line_error(tmp_path, capsys, args, message):
@@ -278,3 +281,28 @@ def test_two_test_splits_keep_their_own_targets(tmp_path):
     # a BOP split type without its own file (test_primesense) falls back to the dataset's
     assert bop.default_targets(out, "test_primesense") == out / "test_targets_bop19.json"
     assert bop.default_targets(out, "train") is None
+
+
+def test_camera_and_structured_light_sensor(tmp_path, capsys):
+    cam = tmp_path / "cam.json"
+    cam.write_text('{"fx": 300.0, "fy": 310.0, "cx": 60.5, "cy": 47.0}')
+    out = tmp_path / "sl"
+    args = ["--split", "test", "--images", "2", "--size", "96x128", "--quiet", "--noise"]
+    assert main(["synth", "--out", str(out), *args, "--camera", str(cam),
+                 "--sensor", "structured-light"]) == 0  # fmt: skip
+    doc = json.loads((out / "camera.json").read_text())
+    assert (doc["fx"], doc["fy"], doc["cx"], doc["cy"]) == (300.0, 310.0, 60.5, 47.0)
+    split = BopSplit(out, "test")
+    d = split[0].depth
+    steps = d[d > 0] / 0.001
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-3)  # the sensor's 1 mm steps
+    (tmp_path / "bad.json").write_text('{"fx": 300.0}')
+    assert main(["synth", "--out", str(tmp_path / "b"), *args, "--camera",
+                 str(tmp_path / "bad.json")]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "missing key" in err
+    # the defaults are not stamped: splits made before the options stay valid caches
+    out2 = tmp_path / "plain"
+    assert main(["synth", "--out", str(out2), *args]) == 0
+    marker = json.loads((out2 / "test" / ".synth_config.json").read_text())
+    assert "sensor" not in marker and "camera" not in marker

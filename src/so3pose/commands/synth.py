@@ -68,6 +68,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="sensor-like depth noise and holes, colour jitter and blur",
     )
+    parser.add_argument(
+        "--sensor",
+        default="gaussian",
+        metavar="gaussian|structured-light",
+        help="depth model of --noise: independent noise and holes, or a structured-light "
+        "sensor (projector shadows, edge losses, correlated noise, 1 mm steps)",
+    )
+    parser.add_argument(
+        "--camera",
+        default=None,
+        metavar="FILE",
+        help="BOP camera.json (fx, fy, cx, cy at the --size) of the camera to render with "
+        "(default: the LineMOD camera scaled to --size)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -82,6 +96,23 @@ def _pair(text: str, sep: str, name: str, form: str) -> tuple[int, int]:
     if not m:
         raise So3poseError(f"{name} {text!r}: expected {form}")
     return int(m.group(1)), int(m.group(2))
+
+
+def _camera(path: str) -> tuple[float, float, float, float]:
+    """``(fx, fy, cx, cy)`` of a BOP camera.json; one-line errors naming the file."""
+    import json
+    from pathlib import Path
+
+    try:
+        doc = json.loads(Path(path).read_text())
+        values = tuple(float(doc[k]) for k in ("fx", "fy", "cx", "cy"))
+    except FileNotFoundError:
+        raise So3poseError(f"--camera {path}: file not found") from None
+    except (OSError, ValueError, TypeError) as e:
+        raise So3poseError(f"--camera {path}: not a readable JSON camera ({e})") from None
+    except KeyError as e:
+        raise So3poseError(f"--camera {path}: missing key {e} (needs fx, fy, cx, cy)") from None
+    return values[0], values[1], values[2], values[3]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -106,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
             obj_ids = [int(x) for x in args.obj_ids.split(",") if x.strip()]
         except ValueError:
             raise So3poseError(f"--obj-ids {args.obj_ids!r}: expected e.g. 1,5,6") from None
+    camera = None if args.camera is None else _camera(args.camera)
     cfg = SynthConfig(
         split=args.split,
         n_images=_int(args.images, "--images", 1),
@@ -118,6 +150,8 @@ def run(args: argparse.Namespace) -> int:
         background=args.background,
         n_distractors=(da, db),
         occluders=(oa, ob),
+        sensor=args.sensor,
+        camera=camera,
     )
     if not re.fullmatch(r"[A-Za-z0-9_\-]+", args.split):
         raise So3poseError(f"--split {args.split!r}: use letters, digits, '_' or '-'")

@@ -66,6 +66,19 @@ class SynthConfig:
     occluders: tuple[int, int] = (0, 0)
     """More clutter objects per image (with distractors), each set on the table between a
     ground-truth object and the camera so that it hides part of it, as in Occlusion-LineMOD."""
+    sensor: str = "gaussian"
+    """Depth model of ``noise``: ``gaussian`` (independent axial noise, edge dropouts and random
+    holes) or ``structured-light`` (projector shadows, edge and grazing-angle losses, correlated
+    noise, 1 mm steps: ``so3pose.data.sensor``)."""
+    camera: tuple[float, float, float, float] | None = None
+    """Intrinsics ``(fx, fy, cx, cy)`` in pixels at the image size; ``None``: the LineMOD camera
+    scaled to the image size."""
+
+
+SENSORS = ("gaussian", "structured-light")
+_STAMPED_IF_CHANGED = ("occluders", "sensor", "camera")
+"""Fields added after the first splits were made: stamped only when not at their default, so
+that the splits made before them stay valid."""
 
 
 def scaled_K(height: int, width: int, K: np.ndarray = LINEMOD_K) -> np.ndarray:
@@ -286,8 +299,13 @@ def _write_png(path: Path, img: np.ndarray) -> None:
     os.replace(tmp, path)
 
 
-def render_image(renderer: Renderer, scene: dict, K: np.ndarray, noise: bool, rng) -> dict:
-    """Render a sampled scene: rgb, depth (m), masks and BOP gt_info of the GT instances."""
+def render_image(
+    renderer: Renderer, scene: dict, K: np.ndarray, noise: bool, rng, sensor: str = "gaussian"
+) -> dict:
+    """Render a sampled scene: rgb, depth (m), masks and BOP gt_info of the GT instances.
+
+    With ``noise``, the RGB is jittered and blurred and the depth degraded by the ``sensor``
+    model (``SynthConfig.sensor``)."""
     out = renderer.render(
         K,
         scene["gt"] + scene["distractors"],
@@ -296,7 +314,12 @@ def render_image(renderer: Renderer, scene: dict, K: np.ndarray, noise: bool, rn
         light=scene["light"],
     )
     rgb, depth = out.rgb, out.depth
-    if noise:
+    if noise and sensor == "structured-light":
+        from so3pose.data.sensor import structured_light_depth
+
+        rgb = augment.blur(augment.color_jitter(rgb, rng), rng)
+        depth = structured_light_depth(depth, K, rng)
+    elif noise:
         rgb, depth = augment.degrade(rgb, depth, rng)
     infos = []
     for i in range(len(scene["gt"])):
@@ -382,6 +405,10 @@ def synthesize(
         raise So3poseError(f"--size {cfg.height}x{cfg.width}: image too small (min 8x8)")
     if cfg.rotations not in ("uniform", "upper"):
         raise So3poseError(f"--rotations {cfg.rotations!r}: expected uniform or upper")
+    if cfg.sensor not in SENSORS:
+        raise So3poseError(f"--sensor {cfg.sensor!r}: expected one of {', '.join(SENSORS)}")
+    if cfg.camera is not None and (len(cfg.camera) != 4 or min(cfg.camera[:2]) <= 0):
+        raise So3poseError(f"--camera: expected positive fx, fy and cx, cy, got {cfg.camera}")
     all_meshes = dict(meshes)
     d_ids: list[int] = []
     if distractors is not None:
@@ -402,8 +429,9 @@ def synthesize(
         "obj_ids": sorted(meshes),
         "distractors": None if distractors is None else str(Path(distractors).resolve()),
     }
-    if cfg.occluders == SynthConfig.occluders:  # added later: splits made before still match
-        del stamp["occluders"]
+    for key in _STAMPED_IF_CHANGED:  # added later: splits made before still match
+        if getattr(cfg, key) == getattr(SynthConfig, key):
+            del stamp[key]
     stamp = {k: list(v) if isinstance(v, tuple) else v for k, v in stamp.items()}
     split_dir = out_dir / cfg.split
     cfg_path = split_dir / ".synth_config.json"
@@ -413,6 +441,9 @@ def synthesize(
     split_dir.mkdir(parents=True, exist_ok=True)
     bop.write_json(cfg_path, stamp)
     K = scaled_K(cfg.height, cfg.width)
+    if cfg.camera is not None:
+        fx, fy, cx, cy = (float(v) for v in cfg.camera)
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     bop.write_json(
         out_dir / "camera.json",
         {
@@ -439,7 +470,7 @@ def synthesize(
                 continue
         rng = np.random.default_rng([cfg.seed, split_code, idx])
         scene = sample_scene(rng, renderer, sorted(meshes), d_ids, cfg, K)
-        img = render_image(renderer, scene, K, cfg.noise, rng)
+        img = render_image(renderer, scene, K, cfg.noise, rng, sensor=cfg.sensor)
         for d in ("rgb", "depth", "mask", "mask_visib", ".synth_parts"):
             (sdir / d).mkdir(parents=True, exist_ok=True)
         _write_image(sdir, im_id, img)
