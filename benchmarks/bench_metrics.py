@@ -3,8 +3,9 @@
 The model is a YCB-Video PoseCNN ``points.xyz`` (about 2620 points) from ``../shared/data`` when
 present, else 2620 points sampled on a box surface. Timed:
 
-- ``metrics.adds`` as called by users (KD-tree built on every call);
-- ``metrics.adds`` with the KD-tree built once and reused (as ``so3pose score`` does);
+- ``metrics.adds`` as called by users (KD-tree of the posed estimate built on every call);
+- ``metrics.adds`` with that tree built once (``metrics.estimate_tree``) and reused, as
+  ``so3pose score`` does when one estimate meets several ground-truth instances;
 - two brute-force NumPy references on the full N x N distance matrix: ``metrics.adds_naive``
   (broadcast differences, chunked; the tests' reference) and the expanded form
   ``|a|^2 + |b|^2 - 2 a b^T`` (one BLAS product). They run on a sample of the pairs
@@ -12,7 +13,8 @@ present, else 2620 points sampled on a box surface. Timed:
 
 The references run on every (pairs / brute-pairs)-th pair, right after the KD-tree on the same
 pair, so that both see the same machine load; the speed-up is the ratio of their per-pair
-medians on those pairs. The ADD-S values of the methods are compared on the same pairs.
+medians on those pairs. The ADD-S values of the methods are compared on the same pairs, and
+once more with both rotations perturbed from orthonormal by 1e-4 (as real BOP ground truth).
 
 Usage::
 
@@ -25,7 +27,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from so3pose import metrics
@@ -74,13 +75,13 @@ def main() -> None:
     ts = rng.normal(scale=0.02, size=(2 * args.pairs, 3)) + np.array([0.0, 0.0, 0.8])
     pairs = [(Rs[2 * i], ts[2 * i], Rs[2 * i + 1], ts[2 * i + 1]) for i in range(args.pairs)]
     every = max(1, args.pairs // args.brute_pairs)
-    tree = cKDTree(pts)
 
     t: dict[str, list[float]] = {"kd": [], "kd_reuse": [], "kd_s": [], "naive": [], "blas": []}
-    diff = 0.0
+    diff = diff_p = 0.0
     for i, p in enumerate(pairs):
         dt, v = _clock(metrics.adds, *p, pts)
         t["kd"].append(dt)
+        tree = metrics.estimate_tree(p[0], p[1], pts)
         t["kd_reuse"].append(_clock(metrics.adds, *p, pts, tree)[0])
         if i % every == 0:  # the references right after, under the same machine load
             t["kd_s"].append(dt)
@@ -89,6 +90,9 @@ def main() -> None:
             t["naive"].append(dt_n)
             t["blas"].append(dt_b)
             diff = max(diff, abs(v - v_n), abs(v - v_b))
+            R_e, R_g = (R + rng.uniform(-1e-4, 1e-4, size=(3, 3)) for R in (p[0], p[2]))
+            q = (R_e, p[1], R_g, p[3], pts)
+            diff_p = max(diff_p, abs(metrics.adds(*q) - metrics.adds_naive(*q)))
     med = {k: statistics.median(v) for k, v in t.items()}
     n, ns = len(pairs), len(t["naive"])
     print(f"model: {source}")
@@ -109,6 +113,7 @@ def main() -> None:
             f"{med[key] / med['kd_s']:6.1f} x  (medians on the same {ns} pairs)"
         )
     print(f"  max |KD-tree - brute force| on those pairs: {diff:.2e} m")
+    print(f"  same, rotations perturbed from orthonormal by 1e-4: {diff_p:.2e} m")
 
 
 if __name__ == "__main__":

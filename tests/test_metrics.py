@@ -193,3 +193,56 @@ def test_real_lmo_eggbox_symmetry(shared_data):
     assert metrics.mssd(R_e, t_e, R_g, t_g, pts, syms) == pytest.approx(0.0, abs=1e-12)
     assert metrics.add(R_e, t_e, R_g, t_g, pts) > 0.05  # ADD sees the flip
     assert metrics.adds(R_e, t_e, R_g, t_g, pts) < 0.1 * info.diameter
+
+
+def _perturbed(R, rng, eps=1e-4):
+    """``R`` plus noise of size ``eps``: orthonormal only to ~eps, as real BOP ground truth."""
+    return R + rng.uniform(-eps, eps, size=(3, 3))
+
+
+def test_adds_exact_for_rotations_not_quite_orthonormal(rng):
+    # Real ground truth is orthonormal to ~1e-4 only; ADD-S must still be the camera-frame
+    # definition (both point sets posed, nearest estimated point per ground-truth point).
+    pts = rng.normal(size=(3000, 3)) * np.array([0.08, 0.05, 0.03])
+    for k in range(10):
+        R_g, t_g = _rand_pose(rng)
+        R_g = _perturbed(R_g, rng)
+        # k = 0: the ground truth itself (ADD-S 0, below ADD); then nearby and random poses
+        R_e, t_e = (R_g, t_g) if k == 0 else _rand_pose(rng)
+        if k > 5:
+            R_e, t_e = R_g @ Rotation.from_rotvec(rng.normal(scale=0.05, size=3)).as_matrix(), t_g
+        R_e = R_e if k == 0 else _perturbed(R_e, rng)
+        ref = metrics.adds_naive(R_e, t_e, R_g, t_g, pts)
+        got = metrics.adds(R_e, t_e, R_g, t_g, pts)
+        assert abs(got - ref) < 1e-9, (k, got, ref)
+        assert got <= metrics.add(R_e, t_e, R_g, t_g, pts) + 1e-15
+        tree = metrics.estimate_tree(R_e, t_e, pts)  # reused over ground truths
+        assert metrics.adds(R_e, t_e, R_g, t_g, pts, est_tree=tree) == got
+        assert metrics.add_s(R_e, t_e, R_g, t_g, pts, True, est_tree=tree) == got
+    R_g, t_g = _rand_pose(rng)
+    R_g = _perturbed(R_g, rng)
+    assert metrics.adds(R_g, t_g, R_g, t_g, pts) == 0.0
+
+
+def test_adds_rejects_a_tree_of_other_points(rng):
+    pts = rng.normal(size=(200, 3)) * 0.05
+    R, t = _rand_pose(rng)
+    with pytest.raises(ValueError, match="estimate_tree"):
+        metrics.adds(R, t, R, t, pts, est_tree=metrics.estimate_tree(np.eye(3), np.zeros(3), pts))
+    with pytest.raises(ValueError, match="estimate_tree"):
+        metrics.adds(R, t, R, t, pts, est_tree=metrics.estimate_tree(R, t, pts[:100]))
+
+
+def test_mssd_mspd_exact_for_rotations_not_quite_orthonormal(rng, obj_id=1):
+    info = fixture_models_info()[obj_id]
+    syms = metrics.symmetry_transforms(info)
+    pts = _box_points(rng)
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    for _ in range(5):
+        R_g, t_g = _rand_pose(rng)
+        R_e, t_e = _rand_pose(rng, scale=0.01)
+        R_g, R_e = _perturbed(R_g, rng), _perturbed(R_e, rng)
+        args = (R_e, t_e, R_g, t_g, pts)
+        assert abs(metrics.mssd(*args, syms) - metrics.mssd_naive(*args, syms)) < 1e-12
+        assert abs(metrics.mspd(*args, K, syms) - metrics.mspd_naive(*args, K, syms)) < 1e-9
+        assert metrics.mssd(R_g, t_g, R_g, t_g, pts, syms) == 0.0

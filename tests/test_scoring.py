@@ -227,3 +227,33 @@ def test_repeated_targets_count_once_and_gt_info_mismatch(ds, tmp_path):
     bop.write_scene_gt_info(path, info)
     with pytest.raises(So3poseError, match="image 1 has 2 entries"):
         scoring.score_estimates(ds["root"], "test", ests)
+
+
+def _perturb_scene_gt(root, rng, eps=1e-4):
+    """Rewrite every scene_gt.json with rotations orthonormal only to ~eps (as real BOP GT);
+    returns the ground truth as read back from the files."""
+    gt = {}
+    for sid in bop.scene_ids(root, "test"):
+        path = bop.scene_dir(root, "test", sid) / "scene_gt.json"
+        scene = bop.load_scene_gt(path)
+        for insts in scene.values():
+            for g in insts:
+                g.R = g.R + rng.uniform(-eps, eps, size=(3, 3))
+        bop.write_scene_gt(path, scene)
+        gt.update({(sid, i): v for i, v in bop.load_scene_gt(path).items()})
+    return gt
+
+
+@pytest.mark.parametrize("models_eval", [False, True])
+def test_ground_truth_not_quite_orthonormal_scores_exactly_100(tmp_path, rng, models_eval):
+    ds = write_bop_fixture(tmp_path / "ds", models_eval=models_eval)
+    gt = _perturb_scene_gt(ds["root"], rng)
+    bop.write_results_csv(tmp_path / "gt.csv", gt_as_estimates(gt))
+    ests = bop.read_results_csv(tmp_path / "gt.csv")
+    for sym in (None, [], [1, 2]):
+        report = scoring.score_estimates(ds["root"], "test", ests, symmetric_ids=sym)
+        for row in [*report["per_object"].values(), report["mean"], report["all"]]:
+            for k in ("add_auc", "adds_auc", "add_s_auc"):
+                assert row[k] == 100.0, (sym, k, row[k])
+        _, errors = scoring.score_estimates_with_errors(ds["root"], "test", ests)
+        assert np.all(errors["ADD-S"] <= errors["ADD"])

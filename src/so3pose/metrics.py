@@ -9,7 +9,10 @@ ECCVW 2020, and bop_toolkit ``pose_error.py`` / ``misc.get_symmetry_transformati
 
 - ADD   = mean_x || (R_e x + t_e) - (R_g x + t_g) ||.
 - ADD-S = mean_{x1} min_{x2} || (R_g x1 + t_g) - (R_e x2 + t_e) ||: every ground-truth point
-  takes its nearest estimated point (KD-tree, never an N x N matrix).
+  takes its nearest estimated point (KD-tree of the posed estimate, never an N x N matrix).
+
+Every metric poses the model points in the camera frame with the given ``R`` as it is: none
+assumes an orthonormal ``R`` (real BOP ground truth is orthonormal to ~1e-4 only).
 - ADD(-S) = ADD-S for symmetric objects, ADD otherwise.
 - AUC (PoseCNN "VOCap"): accuracy-vs-threshold curve on [0, 0.1 m], normalised to 100.
 - MSSD  = min_{S in syms} max_x || (R_e x + t_e) - (R_g (S_R x + S_t) + t_g) ||.
@@ -52,27 +55,60 @@ def add(R_est, t_est, R_gt, t_gt, pts) -> float:
     return float(np.linalg.norm(d, axis=1).mean())
 
 
-def adds(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> float:
+def estimate_tree(R_est, t_est, pts) -> cKDTree:
+    """KD-tree of the estimated model points in the camera frame, ``R_e x + t_e`` (m).
+
+    Build it once per estimate and pass it as ``est_tree`` to :func:`adds` / :func:`add_s` when
+    the estimate is compared with several ground-truth poses (as ``so3pose score`` does).
+
+    Args:
+        R_est, t_est: estimated pose, (3, 3) and (3,); ``R_est`` need not be orthonormal.
+        pts: (N, 3) model points, object frame.
+    """
+    return cKDTree(transform_points(pts, R_est, t_est))
+
+
+def _check_est_tree(tree: cKDTree, R_est, t_est, pts: np.ndarray) -> None:
+    """A tree passed as ``est_tree`` must hold the N posed points (first one checked)."""
+    ok = tree.n == len(pts) and tree.m == 3
+    if ok and len(pts):
+        first = transform_points(pts[:1], R_est, t_est)[0]
+        ok = bool(np.allclose(tree.data[0], first, rtol=0.0, atol=1e-12))
+    if not ok:
+        raise ValueError(
+            "est_tree is not a KD-tree of these model points under the estimated pose "
+            "(build it with metrics.estimate_tree(R_est, t_est, pts))"
+        )
+
+
+def adds(R_est, t_est, R_gt, t_gt, pts, est_tree: cKDTree | None = None) -> float:
     """ADD-S: mean over ground-truth points of the distance to the nearest estimated point.
 
-    Rigid motions keep distances, so the nearest estimated point of ``R_g x + t_g`` is found by
-    querying ``R_e^T (R_g x + t_g - t_e)`` in a KD-tree of ``pts`` itself (object frame).
+    Both point sets are posed in the camera frame and the nearest estimated point of every
+    ``R_g x + t_g`` is found in a KD-tree of ``R_e x + t_e`` (:func:`estimate_tree`), so the
+    result is the definition (equal to :func:`adds_naive` up to rounding) for any ``R_est``,
+    also one that is orthonormal only to ~1e-4 like real BOP ground truth. (Querying a tree of
+    the object-frame points with ``R_e^T (R_g x + t_g - t_e)`` would be exact only for an
+    exactly orthonormal ``R_e``.)
 
     Args:
         R_est, t_est, R_gt, t_gt: poses as in :func:`add`.
         pts: (N, 3) model points, object frame.
-        tree: optional prebuilt ``cKDTree(pts)`` (reuse it over many poses of one object).
+        est_tree: optional ``estimate_tree(R_est, t_est, pts)``, to reuse when one estimate is
+            compared with several ground-truth poses; built here when None.
 
     Returns:
         The mean nearest-neighbour distance (m).
+
+    Raises:
+        ValueError: ``est_tree`` does not hold ``pts`` under the estimated pose.
     """
     pts = np.asarray(pts, dtype=np.float64)
-    if tree is None:
-        tree = cKDTree(pts)
-    R_est = np.asarray(R_est, dtype=np.float64)
-    pts_gt_cam = transform_points(pts, R_gt, t_gt)
-    query = (pts_gt_cam - np.asarray(t_est, dtype=np.float64).reshape(1, 3)) @ R_est
-    dists, _ = tree.query(query, k=1)
+    if est_tree is None:
+        est_tree = estimate_tree(R_est, t_est, pts)
+    else:
+        _check_est_tree(est_tree, R_est, t_est, pts)
+    dists, _ = est_tree.query(transform_points(pts, R_gt, t_gt), k=1)
     return float(np.mean(dists))
 
 
@@ -88,10 +124,10 @@ def adds_naive(R_est, t_est, R_gt, t_gt, pts) -> float:
     return float(np.concatenate(mins).mean())
 
 
-def add_s(R_est, t_est, R_gt, t_gt, pts, symmetric: bool, tree: cKDTree | None = None) -> float:
-    """ADD(-S): :func:`adds` when ``symmetric`` else :func:`add` (m)."""
+def add_s(R_est, t_est, R_gt, t_gt, pts, symmetric: bool, est_tree: cKDTree | None = None) -> float:
+    """ADD(-S): :func:`adds` when ``symmetric`` else :func:`add` (m); ``est_tree`` as there."""
     if symmetric:
-        return adds(R_est, t_est, R_gt, t_gt, pts, tree=tree)
+        return adds(R_est, t_est, R_gt, t_gt, pts, est_tree=est_tree)
     return add(R_est, t_est, R_gt, t_gt, pts)
 
 

@@ -49,7 +49,6 @@ ADD_ATTRS = ("add", "adds", "add_s")
 class _Obj:
     info: bop.ModelInfo
     pts: np.ndarray
-    tree: cKDTree
     syms: list[dict]
     symmetric: bool
 
@@ -126,7 +125,7 @@ def _load_objects(
         info = infos[obj_id]
         pts = bop.load_model(models_dir, obj_id).vertices
         sym = info.is_symmetric if symmetric_ids is None else obj_id in set(symmetric_ids)
-        objs[obj_id] = _Obj(info, pts, cKDTree(pts), metrics.symmetry_transforms(info), sym)
+        objs[obj_id] = _Obj(info, pts, metrics.symmetry_transforms(info), sym)
     return objs
 
 
@@ -174,13 +173,21 @@ def _score_target(tally, obj, K, ests, gts, visib, k, width) -> None:
     e_mssd = np.full((len(ests), len(gts)), np.inf)
     e_mspd = np.full((len(ests), len(gts)), np.inf)
     e_adds = np.full((len(ests), len(gts)), np.inf)
+    trees: dict[int, cKDTree] = {}  # ADD-S: one KD-tree of each posed estimate, built once
+
+    def tree(i: int) -> cKDTree:
+        if i not in trees:
+            trees[i] = metrics.estimate_tree(ests[i].R, ests[i].t, obj.pts)
+        return trees[i]
+
     for i, e in enumerate(ests):
         for j, g in enumerate(gts):  # errors vs every instance, as BOP
             if np.linalg.norm(e.t - g.t) < diam:
                 e_mssd[i, j] = metrics.mssd(e.R, e.t, g.R, g.t, obj.pts, obj.syms)
             with np.errstate(divide="ignore", invalid="ignore"):  # points behind the camera
                 e_mspd[i, j] = metrics.mspd(e.R, e.t, g.R, g.t, obj.pts, K, obj.syms)
-            e_adds[i, j] = metrics.add_s(e.R, e.t, g.R, g.t, obj.pts, obj.symmetric, obj.tree)
+            e_adds[i, j] = metrics.add_s(e.R, e.t, g.R, g.t, obj.pts, obj.symmetric,
+                                         tree(i) if obj.symmetric else None)  # fmt: skip
     for n, th in enumerate(MSSD_THRESHOLDS):
         tally.mssd_tp[n] += _greedy_match(e_mssd / diam, valid, float(th))
     for n, th in enumerate(MSPD_THRESHOLDS):
@@ -198,7 +205,7 @@ def _score_target(tally, obj, K, ests, gts, visib, k, width) -> None:
         if j in pair:
             e, g = ests[pair[j]], gts[j]
             tally.add.append(metrics.add(e.R, e.t, g.R, g.t, obj.pts))
-            tally.adds.append(metrics.adds(e.R, e.t, g.R, g.t, obj.pts, obj.tree))
+            tally.adds.append(metrics.adds(e.R, e.t, g.R, g.t, obj.pts, tree(pair[j])))
             tally.add_s.append(float(e_adds[pair[j], j]))
         else:
             tally.add.append(np.inf)
