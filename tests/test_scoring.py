@@ -257,3 +257,85 @@ def test_ground_truth_not_quite_orthonormal_scores_exactly_100(tmp_path, rng, mo
                 assert row[k] == 100.0, (sym, k, row[k])
         _, errors = scoring.score_estimates_with_errors(ds["root"], "test", ests)
         assert np.all(errors["ADD-S"] <= errors["ADD"])
+
+
+def _score_cli(ds, res, out, capsys):
+    rc = main(["score", "--dataset", str(ds["root"]), "--results", str(res), "--out", str(out)])
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err.strip()
+
+
+GOOD_ROW = "1,0,1,0.5,1 0 0 0 1 0 0 0 1,1 2 500,0.1"
+HEADER = "scene_id,im_id,obj_id,score,R,t,time"
+
+
+@pytest.mark.parametrize(
+    "text, needles",
+    [
+        ("scene_id,im_id\n1,0\n", [":1", "obj_id, score, R, t, time"]),
+        ("scene_id,im_id,obj_id,score,R,time\n" + GOOD_ROW[:-4] + ",0.1\n", [":1", "column t "]),
+        (f"{HEADER}\n{GOOD_ROW}\n1,0,2,0.5,1 0 0 0 1 0 0,1 2 3,0.1\n", [":3", "R must hold 9"]),
+        (f"{HEADER}\n{GOOD_ROW}\n\n1,0,2,0.5,1 0 0 0 1 0 0 0 1,1 2,0\n", [":4", "t must hold 3"]),
+        (f"{GOOD_ROW}\n1,0,2,0.5,1 0 0 0 1 0 0 0 1,1 two 3,0\n", [":2", "t is not numeric"]),
+    ],
+)
+def test_cli_score_malformed_results_one_line_and_nothing_written(
+    ds, tmp_path, capsys, text, needles
+):
+    res, out = tmp_path / "res.csv", tmp_path / "out" / "report.json"
+    res.write_text(text)
+    rc, printed, err = _score_cli(ds, res, out, capsys)
+    assert rc == 2 and len(err.splitlines()) == 1 and str(res) in err, err
+    for needle in needles:
+        assert needle in err, (needle, err)
+    assert not out.exists() and not out.parent.exists() and "Mean" not in printed
+
+
+def test_results_columns_any_order(tmp_path):
+    ests = gt_as_estimates(write_bop_fixture(tmp_path / "ds")["gt"])
+    path = tmp_path / "res.csv"
+    bop.write_results_csv(path, ests)
+    lines = path.read_text().splitlines()
+    order = [6, 5, 4, 3, 2, 1, 0]  # reversed, plus a column that is not BOP's
+    moved = [",".join([line.split(",")[k] for k in order] + [x]) for line, x in
+             zip(lines, ["note"] + ["n"] * (len(lines) - 1), strict=True)]  # fmt: skip
+    path.write_text("\n".join(moved) + "\n")
+    back = bop.read_results_csv(path)
+    for a, b in zip(back, ests, strict=True):
+        assert (a.scene_id, a.im_id, a.obj_id, a.score) == (b.scene_id, b.im_id, b.obj_id, b.score)
+        assert (a.R == b.R).all() and np.allclose(a.t, b.t, rtol=1e-15)
+    path.write_text(moved[0] + "\n" + moved[1] + ",extra\n")
+    with pytest.raises(So3poseError, match=r":2: expected 8 comma-separated columns \(as the"):
+        bop.read_results_csv(path)
+
+
+def _other_split_estimates(ds):
+    """The ground truth of the fixture, but of other scenes (as results of another split)."""
+    ests = gt_as_estimates(ds["gt"])
+    for e in ests:
+        e.scene_id += 10
+    return ests
+
+
+def test_cli_score_results_that_match_no_target(ds, tmp_path, capsys):
+    res, out = tmp_path / "res.csv", tmp_path / "report.json"
+    bop.write_results_csv(res, _other_split_estimates(ds))
+    rc, printed, err = _score_cli(ds, res, out, capsys)
+    assert rc == 2 and len(err.splitlines()) == 1
+    assert "0 of the 7 rows" in err and str(res) in err and "(5 targets;" in err, err
+    assert "scene 11 image 0 object 1" in err
+    assert not out.exists() and "Mean" not in printed
+
+
+def test_cli_score_warns_when_under_half_match(ds, tmp_path, capsys):
+    res, out = tmp_path / "res.csv", tmp_path / "report.json"
+    good = [e for e in gt_as_estimates(ds["gt"]) if (e.scene_id, e.im_id) == (2, 0)]
+    bop.write_results_csv(res, good + _other_split_estimates(ds))  # 2 (1 a target) + 7 rows
+    rc, printed, err = _score_cli(ds, res, out, capsys)
+    assert rc == 0 and out.exists() and "Mean" in printed
+    assert len(err.splitlines()) == 1 and err.startswith("warning: only 2 of the 9 rows"), err
+    # half or more matching: no warning
+    bop.write_results_csv(res, gt_as_estimates(ds["gt"]))
+    rc, printed, err = _score_cli(ds, res, out, capsys)
+    assert rc == 0 and err == ""
+    assert scoring.check_matches([], ds["targets"]) is None

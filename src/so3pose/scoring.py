@@ -129,6 +129,39 @@ def _load_objects(
     return objs
 
 
+def check_matches(
+    estimates: Sequence[bop.PoseEstimate], targets: Sequence[bop.Target], source: str = "results"
+) -> str | None:
+    """Check that the estimates belong to the targets' (scene, image, object) triples.
+
+    Args:
+        estimates: the result rows.
+        targets: the split's targets (:func:`resolve_targets`).
+        source: what the rows are, for the messages (e.g. the results file).
+
+    Returns:
+        None, or a one-line warning with the counts when fewer than half of the rows match.
+
+    Raises:
+        So3poseError: there are rows but none matches (e.g. the results of another split).
+    """
+    if not estimates:
+        return None
+    keys = {(t.scene_id, t.im_id, t.obj_id) for t in targets}
+    rows = [(e.scene_id, e.im_id, e.obj_id) for e in estimates]
+    n_match = sum(r in keys for r in rows)
+    if 2 * n_match >= len(rows):
+        return None
+    s, i, o = next(r for r in rows if r not in keys)
+    counts = (
+        f"{n_match} of the {len(rows)} rows of {source} match a target (scene, image, object) "
+        f"of the split ({len(keys)} targets; first unmatched row: scene {s} image {i} object {o})"
+    )
+    if n_match == 0:
+        raise So3poseError(f"{counts}: results of another split or dataset?")
+    return f"warning: only {counts}; the others are not scored"
+
+
 def symmetric_ids_of(dataset_dir: str | Path, symmetric_ids: Sequence[int] | None = None) -> list:
     """``symmetric_ids`` when given, else the objects with symmetries in the scoring models_info."""
     if symmetric_ids is not None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from so3pose import scoring
@@ -53,6 +54,11 @@ def run(args: argparse.Namespace) -> int:
     if not dataset.is_dir():
         raise So3poseError(f"--dataset {dataset}: folder not found")
     estimates = bop.read_results_csv(args.results)
+    bop.split_dir(dataset, args.split)
+    targets = scoring.resolve_targets(dataset, args.split, args.targets)
+    warning = scoring.check_matches(estimates, targets, str(args.results))
+    if warning:
+        print(warning, file=sys.stderr)
     report = scoring.score_estimates(dataset, args.split, estimates, args.targets, sym_ids)
     print(scoring.format_table(report, scoring.symmetric_ids_of(dataset, sym_ids)))
     if args.out:

@@ -511,13 +511,46 @@ def _is_rotation(R: np.ndarray, atol: float = 1e-2) -> bool:
     )
 
 
-def _parse_result_row(path: Path, lineno: int, line: str) -> PoseEstimate:
+RESULTS_COLUMNS = tuple(RESULTS_HEADER.split(","))
+
+
+def _results_columns(path: Path, lineno: int, line: str) -> tuple[list[int], int] | None:
+    """Header line -> (positions of the BOP columns, number of columns); None for a data row.
+
+    A line whose first field is not an integer is a header. It must name every BOP column
+    (any order; other columns are ignored), else So3poseError naming the missing ones.
+    """
+    names = [c.strip() for c in line.split(",")]
+    try:
+        int(names[0])
+        return None
+    except ValueError:
+        pass
+    missing = [c for c in RESULTS_COLUMNS if c not in names]
+    if missing:
+        raise So3poseError(
+            f"{path}:{lineno}: header lacks the required column{'s' if len(missing) > 1 else ''} "
+            f"{', '.join(missing)} (BOP results: {RESULTS_HEADER})"
+        )
+    repeated = sorted({c for c in RESULTS_COLUMNS if names.count(c) > 1})
+    if repeated:
+        raise So3poseError(f"{path}:{lineno}: header repeats the column {repeated[0]}")
+    return [names.index(c) for c in RESULTS_COLUMNS], len(names)
+
+
+def _parse_result_row(
+    path: Path, lineno: int, line: str, layout: tuple[list[int], int] | None = None
+) -> PoseEstimate:
+    """One results row; ``layout``: :func:`_results_columns` of the header (None: BOP order)."""
     where = f"{path}:{lineno}"
     cols = line.split(",")
-    if len(cols) != 7:
+    n_cols, what = (7, RESULTS_HEADER) if layout is None else (layout[1], "as the header")
+    if len(cols) != n_cols:
         raise So3poseError(
-            f"{where}: expected 7 comma-separated columns ({RESULTS_HEADER}), got {len(cols)}"
+            f"{where}: expected {n_cols} comma-separated columns ({what}), got {len(cols)}"
         )
+    if layout is not None:
+        cols = [cols[i] for i in layout[0]]
     names = ("scene_id", "im_id", "obj_id")
     try:
         ids = [int(c.strip()) for c in cols[:3]]
@@ -556,8 +589,10 @@ def _parse_result_row(path: Path, lineno: int, line: str) -> PoseEstimate:
 def read_results_csv(path: PathLike) -> list[PoseEstimate]:
     """Read a BOP results CSV (``scene_id,im_id,obj_id,score,R,t,time``, t in mm) -> metres.
 
-    The header line is optional; blank lines are skipped. A wrong column count, a non-numeric
-    field or an R that is not a rotation raises So3poseError naming the file and line.
+    The header line is optional (without one the columns are in BOP order); with one, it must
+    name every BOP column, in any order (others are ignored). Blank lines are skipped. A missing
+    column, a wrong column count, a non-numeric field or an R that is not a rotation raises
+    So3poseError naming the file and line.
     """
     path = Path(path)
     if not path.is_file():
@@ -568,11 +603,18 @@ def read_results_csv(path: PathLike) -> list[PoseEstimate]:
     except (OSError, UnicodeDecodeError) as e:
         raise So3poseError(f"{path}: cannot read file ({e})") from e
     out = []
+    layout: tuple[list[int], int] | None = None
+    first = True
     for lineno, raw in enumerate(lines, start=1):
         line = raw.strip()
-        if not line or (lineno == 1 and line.replace(" ", "").startswith("scene_id")):
+        if not line:
             continue
-        out.append(_parse_result_row(path, lineno, line))
+        if first:
+            first = False
+            layout = _results_columns(path, lineno, line)
+            if layout is not None:
+                continue
+        out.append(_parse_result_row(path, lineno, line, layout))
     return out
 
 
