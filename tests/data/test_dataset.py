@@ -216,3 +216,25 @@ def test_oracle_poses_from_batch_targets_equal_gt(tiny, kps):
             assert np.abs(np.asarray(h.t) - g.t).max() < 1e-6
             n += 1
     assert n == 8
+
+
+def test_without_targets_no_mask_is_read(tiny, kps):
+    import shutil
+
+    with_masks = make(tiny, kps)
+    loaded = [with_masks.load(i) for i in range(len(with_masks))]
+    shutil.rmtree(tiny.root / "test" / "000001" / "mask_visib")
+    split = BopSplit(tiny.root, "test", load_masks=False)
+    assert split.missing_mask_dir() == tiny.root / "test" / "000001" / "mask_visib"
+    assert BopSplit(tiny.root, "test", load_masks=True).missing_mask_dir() is not None
+    plain = PoseDataset([split], [1, 2], kps, N, targets=False)
+    for i, a in enumerate(loaded):
+        b = plain.load(i)
+        for key in ("rgb", "points", "normals", "pix_idx", "K"):
+            assert torch.equal(a[key], b[key]), key
+        assert [(g.obj_id, g.R.tolist(), g.t.tolist()) for g in a["gt"]] == [
+            (g.obj_id, g.R.tolist(), g.t.tolist()) for g in b["gt"]
+        ]
+        assert a["labels"].any() and not b["labels"].any()
+    with pytest.raises(So3poseError, match="mask file not found"):
+        with_masks.load(0)

@@ -83,3 +83,87 @@ def test_modes_in_one_pass_match_separate_runs(trained_run, tiny_dataset, tmp_pa
         assert saved["icp"] == flags.get("icp", False)
         assert saved["search"] == flags.get("search", False)
     capsys.readouterr()
+
+
+def _copy_without_masks(tiny_dataset, dst):
+    """A copy of the tiny dataset whose test split has no ``mask_visib/`` (as real test data
+    recorded with a marker board or a motion-capture rig)."""
+    import shutil
+
+    shutil.copytree(tiny_dataset, dst)
+    dirs = sorted((dst / "test").glob("*/mask_visib"))
+    assert dirs
+    for d in dirs:
+        shutil.rmtree(d)
+    return dst, dirs
+
+
+def _rows(csv):
+    return [(e.scene_id, e.im_id, e.obj_id, e.score, e.R.tolist(), e.t.tolist())
+            for e in bop.read_results_csv(csv)]  # fmt: skip
+
+
+def test_split_without_masks_evaluates_and_scores_the_same(
+    trained_run, tiny_dataset, tmp_path, capsys
+):
+    nomask, mask_dirs = _copy_without_masks(tiny_dataset, tmp_path / "nomask")
+    csv = f"so3pose_{tiny_dataset.name}-test.csv"
+    reports = {}
+    for name, root in (("masks", tiny_dataset), ("nomask", nomask)):
+        out = tmp_path / name
+        argv = ["evaluate", "--run", str(trained_run), "--dataset", str(root), "--split", "test",
+                "--out", str(out), "--device", "cpu", "--overlays", "0"]  # fmt: skip
+        assert main(argv) == 0
+        printed = capsys.readouterr().out
+        assert "(0 skipped)" in printed and "frames skipped" not in printed
+        reports[name] = json.loads((out / "report.json").read_text())
+    assert _rows(tmp_path / "masks" / csv) == _rows(tmp_path / "nomask" / csv.replace(
+        tiny_dataset.name, "nomask"))  # fmt: skip
+    assert reports["masks"] == reports["nomask"]
+    # so3pose score on the split without masks gives the same report
+    res = tmp_path / "nomask" / "so3pose_nomask-test.csv"
+    assert main(["score", "--dataset", str(nomask), "--results", str(res), "--out",
+                 str(tmp_path / "score.json")]) == 0  # fmt: skip
+    assert json.loads((tmp_path / "score.json").read_text()) == reports["nomask"]
+    capsys.readouterr()
+    # --oracle needs the masks: one line naming the missing folder, nothing written
+    out = tmp_path / "oracle"
+    argv = ["evaluate", "--run", str(trained_run), "--dataset", str(nomask), "--split", "test",
+            "--oracle", "--out", str(out), "--device", "cpu"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(mask_dirs[0]) in err and "--oracle" in err, err
+    assert not out.exists()
+
+
+def test_skipped_frames_say_why_once_per_kind(trained_run, tiny_dataset, tmp_path, capsys):
+    import shutil
+
+    root = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, root)
+    sdir = sorted((root / "test").glob("0*"))[0]
+    masks = sorted((sdir / "mask_visib").glob("*.png"))
+    first_im = masks[0].name.split("_")[0]
+    for m in masks:
+        if m.name.startswith(first_im):
+            m.unlink()  # every mask of the first image
+    out = tmp_path / "oracle"
+    argv = ["evaluate", "--run", str(trained_run), "--dataset", str(root), "--split", "test",
+            "--oracle", "--out", str(out), "--device", "cpu", "--overlays", "0"]  # fmt: skip
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "(1 skipped)" in printed
+    lines = [ln for ln in printed.splitlines() if "skipped:" in ln]
+    assert lines == [f"1 frame skipped: mask file not found (first: {masks[0]})"], lines
+    # without --oracle no mask is read; a missing depth image is the reason then
+    depth = sorted((sdir / "depth").glob("*.png"))
+    for d in depth:
+        d.unlink()
+    argv = ["evaluate", "--run", str(trained_run), "--dataset", str(root), "--split", "test",
+            "--out", str(tmp_path / "net"), "--device", "cpu", "--overlays", "0"]  # fmt: skip
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    lines = [ln for ln in printed.splitlines() if "skipped:" in ln]
+    n = len(depth)
+    assert lines == [f"{n} frame{'s' if n > 1 else ''} skipped: depth file not found "
+                     f"(first: {depth[0]})"], lines  # fmt: skip

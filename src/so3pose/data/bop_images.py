@@ -123,7 +123,8 @@ class BopSplit:
         split: split folder name (``train``, ``train_pbr``, ``test``, ...).
         targets_path: optional ``test_targets_bop19.json``: keep only the images it lists and,
             in each, only the GT instances of the objects it lists for that image.
-        load_masks: read the visible masks of the instances (``Instance.mask_visib``).
+        load_masks: read the visible masks of the instances (``Instance.mask_visib``); a split
+            without ``mask_visib/`` (often real test data) needs ``load_masks=False``.
 
     Raises:
         So3poseError: missing split folder or scene JSON files, malformed JSON, or a target
@@ -310,6 +311,19 @@ class BopSplit:
         sdir, im_id = self.scene_dir(i), int(self._im[self._check_index(i)])
         return sdir / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png"
 
+    def missing_mask_dir(self) -> Path | None:
+        """The first ``mask_visib/`` folder missing in a scene with GT instances, else None.
+
+        Only what needs the masks (training targets, ``evaluate --oracle``) checks this; the
+        network's evaluation reads no mask (``load_masks=False``).
+        """
+        with_gt = self._start[1:] > self._start[:-1]
+        for scene_id in sorted(set(self._scene[with_gt].tolist())):
+            d = bop.scene_dir(self.dataset_dir, self.split, scene_id) / "mask_visib"
+            if not d.is_dir():
+                return d
+        return None
+
     def __getitem__(self, i: int) -> Frame:
         """Read frame ``i`` (RGB, depth, masks) from disk.
 
@@ -321,6 +335,8 @@ class BopSplit:
         K, depth_scale = self.camera(i)
         rgb = read_rgb(self.rgb_path(i))
         depth_path = self.depth_path(i)
+        if not depth_path.is_file():
+            raise So3poseError(f"{depth_path}: depth file not found")
         depth = read_depth(depth_path, depth_scale)
         if depth.shape != rgb.shape[:2]:
             raise So3poseError(
@@ -333,6 +349,8 @@ class BopSplit:
         if self.load_masks:
             for inst in instances:
                 path = self.mask_path(i, inst.gt_idx)
+                if not path.is_file():
+                    raise So3poseError(f"{path}: mask file not found")
                 mask = read_mask(path)
                 if mask.shape != depth.shape:
                     raise So3poseError(

@@ -24,6 +24,7 @@ Batch dict (DESIGN §6, torch tensors, B = number of kept samples):
 """
 
 import bisect
+import dataclasses
 import logging
 from typing import Any
 
@@ -112,6 +113,9 @@ class PoseDataset(Dataset):
         min_points: frames with fewer valid depth pixels are skipped.
         with_depth: also return the depth image (``depth (H, W)`` metres and ``K_depth``),
             which the model-based pose search needs (``so3pose.pose``, ``search=True``).
+        targets: build the labels and offsets from the visible masks. False (evaluating the
+            network, which needs no masks): they are zero, as for a frame without instances,
+            and ``gt`` still holds the ground-truth poses.
 
     Raises:
         So3poseError: an id of ``obj_ids`` without keypoints, or keypoint sets of unequal size.
@@ -129,6 +133,7 @@ class PoseDataset(Dataset):
         depth_fill: bool | list[bool] = False,
         min_points: int = MIN_VALID_POINTS,
         with_depth: bool = False,
+        targets: bool = True,
     ) -> None:
         if not obj_ids:
             raise So3poseError("PoseDataset: obj_ids is empty")
@@ -145,6 +150,7 @@ class PoseDataset(Dataset):
         self.keypoints = {o: keypoints[o] for o in self.obj_ids}
         self.n_points = int(n_points)
         self.with_depth = bool(with_depth)
+        self.targets = bool(targets)
         self.augment = self._per_split(augment, "augment")
         self.depth_fill = self._per_split(depth_fill, "depth_fill")
         self.seed = int(seed)
@@ -198,9 +204,11 @@ class PoseDataset(Dataset):
 
             frame.depth = fill_depth(frame.depth)
         sample = make_sample(
-            frame, self.obj_ids, self.keypoints, self.n_points, rng, self.image_scale,
-            self.min_points,
+            frame if self.targets else dataclasses.replace(frame, instances=[]), self.obj_ids,
+            self.keypoints, self.n_points, rng, self.image_scale, self.min_points,
         )  # fmt: skip
+        if not self.targets:
+            sample["gt"] = [bop.GTInstance(obj_id=x.obj_id, R=x.R, t=x.t) for x in frame.instances]
         if self.with_depth:
             sample.update(depth_entries(frame.depth, frame.K))
         return sample

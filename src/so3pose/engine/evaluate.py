@@ -12,6 +12,11 @@ Writes into ``--out``:
 Time per image: network forward + voting + fitting (+ ICP or search) of that image, excluding
 data loading; CUDA is synchronised before the clock is read. :func:`evaluate_modes` scores
 several refinements in one pass (the demo: network, + ICP, + search), each into its folder.
+
+Masks: the network's evaluation reads no ``mask_visib/`` (real test splits often have none);
+``--oracle`` builds its labels from them and stops with one line naming a missing folder.
+A frame that cannot be used is skipped; each kind of reason is printed once at the end with
+its count and first file, e.g. ``12 frames skipped: mask file not found (first: <path>)``.
 """
 
 import dataclasses
@@ -52,6 +57,66 @@ def _overlay(batch: dict[str, Any], poses, est) -> np.ndarray:
     return np.concatenate([left, sep, right], axis=1)
 
 
+class _Frames(torch.utils.data.Dataset):
+    """The first ``n`` samples of a PoseDataset; a frame that cannot be used gives a
+    ``(where, error)`` pair instead (its reason travels to the main process with workers too)."""
+
+    def __init__(self, data, n: int) -> None:
+        self.data, self.n = data, int(n)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int):
+        try:
+            return self.data.load(i)
+        except So3poseError as e:
+            return (self.data.describe(i), e)
+
+
+def _collate(items: list) -> dict[str, Any]:
+    """``dataset.collate`` of the samples, with ``skipped``: the ``(where, error)`` pairs."""
+    from so3pose.data.dataset import collate
+
+    skipped = [x for x in items if isinstance(x, tuple)]
+    batch = collate([None if isinstance(x, tuple) else x for x in items])
+    batch["skipped"] = skipped
+    return batch
+
+
+def _skip_reason(where: str, error: Exception) -> tuple[str, str]:
+    """``(kind, first)`` of a skipped frame: the reason without the file it names, and that
+    file (else ``where``, the frame, with the whole message)."""
+    from so3pose.data.sampling import TooFewPoints
+
+    msg = str(error)
+    if isinstance(error, TooFewPoints):
+        return "too few valid depth points", f"{where}: {msg}"
+    head, sep, rest = msg.partition(": ")
+    if sep and ("/" in head or "\\" in head):
+        return rest, head
+    return msg, where
+
+
+class _Skips:
+    """Skipped frames counted by kind of reason, the first frame of each kept."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.kinds: dict[str, list] = {}  # kind -> [count, first]
+
+    def add(self, skipped: list[tuple[str, Exception]]) -> None:
+        for where, error in skipped:
+            self.n += 1
+            kind, first = _skip_reason(where, error)
+            self.kinds.setdefault(kind, [0, first])[0] += 1
+
+    def lines(self) -> list[str]:
+        """One line per kind, e.g. ``12 frames skipped: mask file not found (first: <path>)``."""
+        return [f"{c} frame{'s' if c != 1 else ''} skipped: {kind} (first: {first})"
+                for kind, (c, first) in self.kinds.items()]  # fmt: skip
+
+
 @dataclasses.dataclass
 class _ModeOutput:
     """Estimates and timings of one evaluation mode (refinement) during the pass."""
@@ -88,7 +153,7 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
     from so3pose import scoring
     from so3pose.data import bop
     from so3pose.data.bop_images import BopSplit
-    from so3pose.data.dataset import PoseDataset, collate
+    from so3pose.data.dataset import PoseDataset
     from so3pose.viz import plot_accuracy_curves, save_image
 
     if not modes:
@@ -97,10 +162,14 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
     if not dataset.is_dir():
         raise So3poseError(f"--dataset: folder not found: {dataset}")
     targets = _targets_path(cfg)
+    # Only the oracle (ground-truth labels) needs the visible masks; the network reads none.
+    split = BopSplit(dataset, cfg.split, targets_path=targets, load_masks=cfg.oracle)
+    missing = split.missing_mask_dir() if cfg.oracle else None
+    if missing is not None:
+        raise So3poseError(f"--oracle needs the visible masks: folder not found: {missing}")
     from so3pose.runtime_onnx import load_estimator
 
     est = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx, n_points=cfg.points)
-    split = BopSplit(dataset, cfg.split, targets_path=targets)
     data = PoseDataset(
         [split],
         est.obj_ids,
@@ -111,11 +180,11 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
         image_scale=est.image_scale,
         depth_fill=est.depth_fill,
         with_depth=any(m.get("search", False) for m in modes.values()),
+        targets=cfg.oracle,
     )
     n_frames = len(data) if cfg.max_frames is None else min(len(data), cfg.max_frames)
-    subset = torch.utils.data.Subset(data, list(range(n_frames)))
-    loader = DataLoader(subset, batch_size=1, shuffle=False, num_workers=cfg.workers,
-                        collate_fn=collate)  # fmt: skip
+    loader = DataLoader(_Frames(data, n_frames), batch_size=1, shuffle=False,
+                        num_workers=cfg.workers, collate_fn=_collate)  # fmt: skip
     csv_name = f"so3pose_{dataset.resolve().name}-{cfg.split}.csv"
     outs: dict[str, _ModeOutput] = {}
     for name, flags in modes.items():
@@ -128,7 +197,7 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
         )
         outs[name] = _ModeOutput(out, icp, search, out / csv_name)
     first = next(iter(outs.values()))
-    n_skipped = 0
+    skips = _Skips()
     cuda = est.device.type == "cuda"
 
     def clock() -> float:
@@ -137,8 +206,8 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
         return time.perf_counter()
 
     for i, batch in enumerate(tqdm(loader, total=n_frames, desc="evaluate", unit="img")):
+        skips.add(batch.pop("skipped"))
         if batch["batch_size"] == 0:
-            n_skipped += 1
             continue
         batch = {k: v.to(est.device) if torch.is_tensor(v) else v for k, v in batch.items()}
         t0 = clock()
@@ -177,8 +246,10 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
         print(table)
         mean_ms = 1000.0 * float(np.mean(m.times)) if m.times else float("nan")
         print(
-            f"{len(m.times)} images ({n_skipped} skipped: too little depth or unreadable), "
-            f"{len(m.estimates)} estimates, {mean_ms:.1f} ms/image; results in {m.out}"
+            f"{len(m.times)} images ({skips.n} skipped), {len(m.estimates)} estimates, "
+            f"{mean_ms:.1f} ms/image; results in {m.out}"
         )
         reports[name] = report
+    for line in skips.lines():  # once per kind of reason, for all modes
+        print(line)
     return reports
