@@ -339,3 +339,24 @@ def test_cli_score_warns_when_under_half_match(ds, tmp_path, capsys):
     rc, printed, err = _score_cli(ds, res, out, capsys)
     assert rc == 0 and err == ""
     assert scoring.check_matches([], ds["targets"]) is None
+
+
+def test_real_lmo_ground_truth_not_quite_orthonormal_scores_exactly_100(tmp_path, shared_data, rng):
+    # Real models (thousands of vertices), rotations orthonormal to ~1e-4 as real BOP GT:
+    # the case where ADD-S AUC came out 99.77-99.92 while ADD was 100.
+    root = tmp_path / "lmo"
+    root.mkdir()
+    models = shared_data / "lmo_models" / "models_eval"
+    (root / "models_eval").symlink_to(models, target_is_directory=True)
+    write_camera_json(root)
+    objs = sorted(bop.load_models_info(models / "models_info.json"))
+    scenes = {(2, i): [(o, 0.9)] for i, o in enumerate(objs)}
+    write_gt_scenes(root, scenes, seed=5)
+    gt = _perturb_scene_gt(root, rng)
+    bop.write_results_csv(tmp_path / "gt.csv", gt_as_estimates(gt))
+    ests = bop.read_results_csv(tmp_path / "gt.csv")
+    report = scoring.score_estimates(root, "test", ests, symmetric_ids=objs)  # ADD-S everywhere
+    assert sorted(int(k) for k in report["per_object"]) == objs
+    for row in [*report["per_object"].values(), report["mean"], report["all"]]:
+        for k in ("add_auc", "adds_auc", "add_s_auc"):
+            assert row[k] == 100.0, (k, row[k])
