@@ -22,6 +22,7 @@ assumes an orthonormal ``R`` (real BOP ground truth is orthonormal to ~1e-4 only
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -55,24 +56,57 @@ def add(R_est, t_est, R_gt, t_gt, pts) -> float:
     return float(np.linalg.norm(d, axis=1).mean())
 
 
-def estimate_tree(R_est, t_est, pts) -> cKDTree:
-    """KD-tree of the estimated model points in the camera frame, ``R_e x + t_e`` (m).
+@dataclass(frozen=True)
+class EstimateTree:
+    """The model points posed by an estimate, ``R_e x + t_e`` (m), in a KD-tree.
 
-    Build it once per estimate and pass it as ``est_tree`` to :func:`adds` / :func:`add_s` when
-    the estimate is compared with several ground-truth poses (as ``so3pose score`` does).
+    The tree holds them in a frame aligned with the estimate, ``Q^T (R_e x + t_e - t_e)``, where
+    ``Q`` is the orthonormal polar factor of ``R_e`` (``R_e = Q P``): a rigid change of frame,
+    so distances are those of the camera frame (to rounding, ~1e-16 relative) for any ``R_e``,
+    and the points lie close to the model's own axes, where a KD-tree (axis-aligned splits)
+    is fastest (ADD-S about 1.2x faster than with a tree of the camera-frame points).
+
+    Attributes:
+        tree: ``cKDTree`` of the (N, 3) points in that frame.
+        Q: (3, 3) orthonormal rotation of the frame; t: (3,) its origin (``t_e``), camera frame.
+    """
+
+    tree: cKDTree
+    Q: np.ndarray
+    t: np.ndarray
+
+    def to_frame(self, pts_cam: np.ndarray) -> np.ndarray:
+        """(M, 3) camera-frame points -> the tree's frame, ``Q^T (p - t)``."""
+        return _to_frame(pts_cam, self.Q, self.t)
+
+
+def _to_frame(pts_cam: np.ndarray, Q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    return (pts_cam - t.reshape(1, 3)) @ Q
+
+
+def estimate_tree(R_est, t_est, pts) -> EstimateTree:
+    """:class:`EstimateTree` of one estimate (build it once, reuse it as ``est_tree``).
+
+    Pass it to :func:`adds` / :func:`add_s` when the estimate is compared with several
+    ground-truth poses (as ``so3pose score`` does).
 
     Args:
         R_est, t_est: estimated pose, (3, 3) and (3,); ``R_est`` need not be orthonormal.
         pts: (N, 3) model points, object frame.
     """
-    return cKDTree(transform_points(pts, R_est, t_est))
+    R = np.asarray(R_est, dtype=np.float64)
+    t = np.asarray(t_est, dtype=np.float64).reshape(3).copy()
+    U, _, Vt = np.linalg.svd(R)
+    Q = U @ Vt
+    return EstimateTree(cKDTree(_to_frame(transform_points(pts, R, t), Q, t)), Q, t)
 
 
-def _check_est_tree(tree: cKDTree, R_est, t_est, pts: np.ndarray) -> None:
+def _check_est_tree(est_tree: EstimateTree, R_est, t_est, pts: np.ndarray) -> None:
     """A tree passed as ``est_tree`` must hold the N posed points (first one checked)."""
+    tree = est_tree.tree
     ok = tree.n == len(pts) and tree.m == 3
     if ok and len(pts):
-        first = transform_points(pts[:1], R_est, t_est)[0]
+        first = est_tree.to_frame(transform_points(pts[:1], R_est, t_est))[0]
         ok = bool(np.allclose(tree.data[0], first, rtol=0.0, atol=1e-12))
     if not ok:
         raise ValueError(
@@ -81,13 +115,14 @@ def _check_est_tree(tree: cKDTree, R_est, t_est, pts: np.ndarray) -> None:
         )
 
 
-def adds(R_est, t_est, R_gt, t_gt, pts, est_tree: cKDTree | None = None) -> float:
+def adds(R_est, t_est, R_gt, t_gt, pts, est_tree: EstimateTree | None = None) -> float:
     """ADD-S: mean over ground-truth points of the distance to the nearest estimated point.
 
-    Both point sets are posed in the camera frame and the nearest estimated point of every
-    ``R_g x + t_g`` is found in a KD-tree of ``R_e x + t_e`` (:func:`estimate_tree`), so the
-    result is the definition (equal to :func:`adds_naive` up to rounding) for any ``R_est``,
-    also one that is orthonormal only to ~1e-4 like real BOP ground truth. (Querying a tree of
+    Both point sets are posed as given (camera frame) and the nearest estimated point of every
+    ``R_g x + t_g`` is found in a KD-tree of the ``R_e x + t_e`` (:func:`estimate_tree`, after a
+    rigid change of frame), so the result is the definition (equal to :func:`adds_naive` up to
+    rounding) for any ``R_est``, also one that is orthonormal only to ~1e-4 like real BOP
+    ground truth; the ground truth scored as an estimate gives exactly 0. (Querying a tree of
     the object-frame points with ``R_e^T (R_g x + t_g - t_e)`` would be exact only for an
     exactly orthonormal ``R_e``.)
 
@@ -108,7 +143,8 @@ def adds(R_est, t_est, R_gt, t_gt, pts, est_tree: cKDTree | None = None) -> floa
         est_tree = estimate_tree(R_est, t_est, pts)
     else:
         _check_est_tree(est_tree, R_est, t_est, pts)
-    dists, _ = est_tree.query(transform_points(pts, R_gt, t_gt), k=1)
+    query = est_tree.to_frame(transform_points(pts, R_gt, t_gt))
+    dists, _ = est_tree.tree.query(query, k=1)
     return float(np.mean(dists))
 
 

@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from so3pose import metrics
@@ -206,9 +205,11 @@ def _score_target(tally, obj, K, ests, gts, visib, k, width) -> None:
     e_mssd = np.full((len(ests), len(gts)), np.inf)
     e_mspd = np.full((len(ests), len(gts)), np.inf)
     e_adds = np.full((len(ests), len(gts)), np.inf)
-    trees: dict[int, cKDTree] = {}  # ADD-S: one KD-tree of each posed estimate, built once
+    trees: dict[
+        int, metrics.EstimateTree
+    ] = {}  # ADD-S: one KD-tree of each posed estimate, built once
 
-    def tree(i: int) -> cKDTree:
+    def tree(i: int) -> metrics.EstimateTree:
         if i not in trees:
             trees[i] = metrics.estimate_tree(ests[i].R, ests[i].t, obj.pts)
         return trees[i]
