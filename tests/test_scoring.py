@@ -227,3 +227,136 @@ def test_repeated_targets_count_once_and_gt_info_mismatch(ds, tmp_path):
     bop.write_scene_gt_info(path, info)
     with pytest.raises(So3poseError, match="image 1 has 2 entries"):
         scoring.score_estimates(ds["root"], "test", ests)
+
+
+def _perturb_scene_gt(root, rng, eps=1e-4):
+    """Rewrite every scene_gt.json with rotations orthonormal only to ~eps (as real BOP GT);
+    returns the ground truth as read back from the files."""
+    gt = {}
+    for sid in bop.scene_ids(root, "test"):
+        path = bop.scene_dir(root, "test", sid) / "scene_gt.json"
+        scene = bop.load_scene_gt(path)
+        for insts in scene.values():
+            for g in insts:
+                g.R = g.R + rng.uniform(-eps, eps, size=(3, 3))
+        bop.write_scene_gt(path, scene)
+        gt.update({(sid, i): v for i, v in bop.load_scene_gt(path).items()})
+    return gt
+
+
+@pytest.mark.parametrize("models_eval", [False, True])
+def test_ground_truth_not_quite_orthonormal_scores_exactly_100(tmp_path, rng, models_eval):
+    ds = write_bop_fixture(tmp_path / "ds", models_eval=models_eval)
+    gt = _perturb_scene_gt(ds["root"], rng)
+    bop.write_results_csv(tmp_path / "gt.csv", gt_as_estimates(gt))
+    ests = bop.read_results_csv(tmp_path / "gt.csv")
+    for sym in (None, [], [1, 2]):
+        report = scoring.score_estimates(ds["root"], "test", ests, symmetric_ids=sym)
+        for row in [*report["per_object"].values(), report["mean"], report["all"]]:
+            for k in ("add_auc", "adds_auc", "add_s_auc"):
+                assert row[k] == 100.0, (sym, k, row[k])
+        _, errors = scoring.score_estimates_with_errors(ds["root"], "test", ests)
+        assert np.all(errors["ADD-S"] <= errors["ADD"])
+
+
+def _score_cli(ds, res, out, capsys):
+    rc = main(["score", "--dataset", str(ds["root"]), "--results", str(res), "--out", str(out)])
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err.strip()
+
+
+GOOD_ROW = "1,0,1,0.5,1 0 0 0 1 0 0 0 1,1 2 500,0.1"
+HEADER = "scene_id,im_id,obj_id,score,R,t,time"
+
+
+@pytest.mark.parametrize(
+    "text, needles",
+    [
+        ("scene_id,im_id\n1,0\n", [":1", "obj_id, score, R, t, time"]),
+        ("scene_id,im_id,obj_id,score,R,time\n" + GOOD_ROW[:-4] + ",0.1\n", [":1", "column t "]),
+        (f"{HEADER}\n{GOOD_ROW}\n1,0,2,0.5,1 0 0 0 1 0 0,1 2 3,0.1\n", [":3", "R must hold 9"]),
+        (f"{HEADER}\n{GOOD_ROW}\n\n1,0,2,0.5,1 0 0 0 1 0 0 0 1,1 2,0\n", [":4", "t must hold 3"]),
+        (f"{GOOD_ROW}\n1,0,2,0.5,1 0 0 0 1 0 0 0 1,1 two 3,0\n", [":2", "t is not numeric"]),
+    ],
+)
+def test_cli_score_malformed_results_one_line_and_nothing_written(
+    ds, tmp_path, capsys, text, needles
+):
+    res, out = tmp_path / "res.csv", tmp_path / "out" / "report.json"
+    res.write_text(text)
+    rc, printed, err = _score_cli(ds, res, out, capsys)
+    assert rc == 2 and len(err.splitlines()) == 1 and str(res) in err, err
+    for needle in needles:
+        assert needle in err, (needle, err)
+    assert not out.exists() and not out.parent.exists() and "Mean" not in printed
+
+
+def test_results_columns_any_order(tmp_path):
+    ests = gt_as_estimates(write_bop_fixture(tmp_path / "ds")["gt"])
+    path = tmp_path / "res.csv"
+    bop.write_results_csv(path, ests)
+    lines = path.read_text().splitlines()
+    order = [6, 5, 4, 3, 2, 1, 0]  # reversed, plus a column that is not BOP's
+    moved = [",".join([line.split(",")[k] for k in order] + [x]) for line, x in
+             zip(lines, ["note"] + ["n"] * (len(lines) - 1), strict=True)]  # fmt: skip
+    path.write_text("\n".join(moved) + "\n")
+    back = bop.read_results_csv(path)
+    for a, b in zip(back, ests, strict=True):
+        assert (a.scene_id, a.im_id, a.obj_id, a.score) == (b.scene_id, b.im_id, b.obj_id, b.score)
+        assert (a.R == b.R).all() and np.allclose(a.t, b.t, rtol=1e-15)
+    path.write_text(moved[0] + "\n" + moved[1] + ",extra\n")
+    with pytest.raises(So3poseError, match=r":2: expected 8 comma-separated columns \(as the"):
+        bop.read_results_csv(path)
+
+
+def _other_split_estimates(ds):
+    """The ground truth of the fixture, but of other scenes (as results of another split)."""
+    ests = gt_as_estimates(ds["gt"])
+    for e in ests:
+        e.scene_id += 10
+    return ests
+
+
+def test_cli_score_results_that_match_no_target(ds, tmp_path, capsys):
+    res, out = tmp_path / "res.csv", tmp_path / "report.json"
+    bop.write_results_csv(res, _other_split_estimates(ds))
+    rc, printed, err = _score_cli(ds, res, out, capsys)
+    assert rc == 2 and len(err.splitlines()) == 1
+    assert "0 of the 7 rows" in err and str(res) in err and "(5 targets;" in err, err
+    assert "scene 11 image 0 object 1" in err
+    assert not out.exists() and "Mean" not in printed
+
+
+def test_cli_score_warns_when_under_half_match(ds, tmp_path, capsys):
+    res, out = tmp_path / "res.csv", tmp_path / "report.json"
+    good = [e for e in gt_as_estimates(ds["gt"]) if (e.scene_id, e.im_id) == (2, 0)]
+    bop.write_results_csv(res, good + _other_split_estimates(ds))  # 2 (1 a target) + 7 rows
+    rc, printed, err = _score_cli(ds, res, out, capsys)
+    assert rc == 0 and out.exists() and "Mean" in printed
+    assert len(err.splitlines()) == 1 and err.startswith("warning: only 2 of the 9 rows"), err
+    # half or more matching: no warning
+    bop.write_results_csv(res, gt_as_estimates(ds["gt"]))
+    rc, printed, err = _score_cli(ds, res, out, capsys)
+    assert rc == 0 and err == ""
+    assert scoring.check_matches([], ds["targets"]) is None
+
+
+def test_real_lmo_ground_truth_not_quite_orthonormal_scores_exactly_100(tmp_path, shared_data, rng):
+    # Real models (thousands of vertices), rotations orthonormal to ~1e-4 as real BOP GT:
+    # the case where ADD-S AUC came out 99.77-99.92 while ADD was 100.
+    root = tmp_path / "lmo"
+    root.mkdir()
+    models = shared_data / "lmo_models" / "models_eval"
+    (root / "models_eval").symlink_to(models, target_is_directory=True)
+    write_camera_json(root)
+    objs = sorted(bop.load_models_info(models / "models_info.json"))
+    scenes = {(2, i): [(o, 0.9)] for i, o in enumerate(objs)}
+    write_gt_scenes(root, scenes, seed=5)
+    gt = _perturb_scene_gt(root, rng)
+    bop.write_results_csv(tmp_path / "gt.csv", gt_as_estimates(gt))
+    ests = bop.read_results_csv(tmp_path / "gt.csv")
+    report = scoring.score_estimates(root, "test", ests, symmetric_ids=objs)  # ADD-S everywhere
+    assert sorted(int(k) for k in report["per_object"]) == objs
+    for row in [*report["per_object"].values(), report["mean"], report["all"]]:
+        for k in ("add_auc", "adds_auc", "add_s_auc"):
+            assert row[k] == 100.0, (k, row[k])

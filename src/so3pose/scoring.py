@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from so3pose import metrics
@@ -49,7 +48,6 @@ ADD_ATTRS = ("add", "adds", "add_s")
 class _Obj:
     info: bop.ModelInfo
     pts: np.ndarray
-    tree: cKDTree
     syms: list[dict]
     symmetric: bool
 
@@ -126,8 +124,41 @@ def _load_objects(
         info = infos[obj_id]
         pts = bop.load_model(models_dir, obj_id).vertices
         sym = info.is_symmetric if symmetric_ids is None else obj_id in set(symmetric_ids)
-        objs[obj_id] = _Obj(info, pts, cKDTree(pts), metrics.symmetry_transforms(info), sym)
+        objs[obj_id] = _Obj(info, pts, metrics.symmetry_transforms(info), sym)
     return objs
+
+
+def check_matches(
+    estimates: Sequence[bop.PoseEstimate], targets: Sequence[bop.Target], source: str = "results"
+) -> str | None:
+    """Check that the estimates belong to the targets' (scene, image, object) triples.
+
+    Args:
+        estimates: the result rows.
+        targets: the split's targets (:func:`resolve_targets`).
+        source: what the rows are, for the messages (e.g. the results file).
+
+    Returns:
+        None, or a one-line warning with the counts when fewer than half of the rows match.
+
+    Raises:
+        So3poseError: there are rows but none matches (e.g. the results of another split).
+    """
+    if not estimates:
+        return None
+    keys = {(t.scene_id, t.im_id, t.obj_id) for t in targets}
+    rows = [(e.scene_id, e.im_id, e.obj_id) for e in estimates]
+    n_match = sum(r in keys for r in rows)
+    if 2 * n_match >= len(rows):
+        return None
+    s, i, o = next(r for r in rows if r not in keys)
+    counts = (
+        f"{n_match} of the {len(rows)} rows of {source} match a target (scene, image, object) "
+        f"of the split ({len(keys)} targets; first unmatched row: scene {s} image {i} object {o})"
+    )
+    if n_match == 0:
+        raise So3poseError(f"{counts}: results of another split or dataset?")
+    return f"warning: only {counts}; the others are not scored"
 
 
 def symmetric_ids_of(dataset_dir: str | Path, symmetric_ids: Sequence[int] | None = None) -> list:
@@ -174,13 +205,23 @@ def _score_target(tally, obj, K, ests, gts, visib, k, width) -> None:
     e_mssd = np.full((len(ests), len(gts)), np.inf)
     e_mspd = np.full((len(ests), len(gts)), np.inf)
     e_adds = np.full((len(ests), len(gts)), np.inf)
+    trees: dict[
+        int, metrics.EstimateTree
+    ] = {}  # ADD-S: one KD-tree of each posed estimate, built once
+
+    def tree(i: int) -> metrics.EstimateTree:
+        if i not in trees:
+            trees[i] = metrics.estimate_tree(ests[i].R, ests[i].t, obj.pts)
+        return trees[i]
+
     for i, e in enumerate(ests):
         for j, g in enumerate(gts):  # errors vs every instance, as BOP
             if np.linalg.norm(e.t - g.t) < diam:
                 e_mssd[i, j] = metrics.mssd(e.R, e.t, g.R, g.t, obj.pts, obj.syms)
             with np.errstate(divide="ignore", invalid="ignore"):  # points behind the camera
                 e_mspd[i, j] = metrics.mspd(e.R, e.t, g.R, g.t, obj.pts, K, obj.syms)
-            e_adds[i, j] = metrics.add_s(e.R, e.t, g.R, g.t, obj.pts, obj.symmetric, obj.tree)
+            e_adds[i, j] = metrics.add_s(e.R, e.t, g.R, g.t, obj.pts, obj.symmetric,
+                                         tree(i) if obj.symmetric else None)  # fmt: skip
     for n, th in enumerate(MSSD_THRESHOLDS):
         tally.mssd_tp[n] += _greedy_match(e_mssd / diam, valid, float(th))
     for n, th in enumerate(MSPD_THRESHOLDS):
@@ -198,7 +239,7 @@ def _score_target(tally, obj, K, ests, gts, visib, k, width) -> None:
         if j in pair:
             e, g = ests[pair[j]], gts[j]
             tally.add.append(metrics.add(e.R, e.t, g.R, g.t, obj.pts))
-            tally.adds.append(metrics.adds(e.R, e.t, g.R, g.t, obj.pts, obj.tree))
+            tally.adds.append(metrics.adds(e.R, e.t, g.R, g.t, obj.pts, tree(pair[j])))
             tally.add_s.append(float(e_adds[pair[j], j]))
         else:
             tally.add.append(np.inf)

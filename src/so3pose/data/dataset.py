@@ -24,6 +24,7 @@ Batch dict (DESIGN §6, torch tensors, B = number of kept samples):
 """
 
 import bisect
+import dataclasses
 import logging
 from typing import Any
 
@@ -117,6 +118,9 @@ class PoseDataset(Dataset):
             ``so3pose.data.sampling``).
         with_depth: also return the depth image (``depth (H, W)`` metres and ``K_depth``),
             which the model-based pose search needs (``so3pose.pose``, ``search=True``).
+        targets: build the labels and offsets from the visible masks. False (evaluating the
+            network, which needs no masks): they are zero, as for a frame without instances,
+            and ``gt`` still holds the ground-truth poses.
 
     Raises:
         So3poseError: an id of ``obj_ids`` without keypoints, or keypoint sets of unequal size.
@@ -135,6 +139,7 @@ class PoseDataset(Dataset):
         min_points: int = MIN_VALID_POINTS,
         with_depth: bool = False,
         drop_plane: bool = False,
+        targets: bool = True,
     ) -> None:
         if not obj_ids:
             raise So3poseError("PoseDataset: obj_ids is empty")
@@ -152,6 +157,7 @@ class PoseDataset(Dataset):
         self.n_points = int(n_points)
         self.with_depth = bool(with_depth)
         self.drop_plane = bool(drop_plane)
+        self.targets = bool(targets)
         self.augment = self._per_split(augment, "augment")
         self.depth_fill = self._per_split(depth_fill, "depth_fill")
         self.seed = int(seed)
@@ -205,9 +211,12 @@ class PoseDataset(Dataset):
 
             frame.depth = fill_depth(frame.depth)
         sample = make_sample(
-            frame, self.obj_ids, self.keypoints, self.n_points, rng, self.image_scale,
-            self.min_points, self.drop_plane,
+            frame if self.targets else dataclasses.replace(frame, instances=[]), self.obj_ids,
+            self.keypoints, self.n_points, rng, self.image_scale, self.min_points,
+            self.drop_plane,
         )  # fmt: skip
+        if not self.targets:
+            sample["gt"] = [bop.GTInstance(obj_id=x.obj_id, R=x.R, t=x.t) for x in frame.instances]
         if self.with_depth:
             sample.update(depth_entries(frame.depth, frame.K))
         return sample
