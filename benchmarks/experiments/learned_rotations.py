@@ -50,7 +50,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
 from so3pose.data import bop
 from so3pose.data.bop_images import BopSplit
@@ -156,7 +155,6 @@ def offsets_target(p: torch.Tensor, kp: torch.Tensor) -> torch.Tensor:
 
 def evaluate(net, crops: Crops, ids, kp, verts, info, m: int, n_missing: int) -> dict:
     """Per-object and mean ADD(-S)-0.1d (%) of the held-out crops (missing crops fail)."""
-    trees = {o: cKDTree(verts[o]) for o in ids}
     net.eval()
     ok = []
     with torch.no_grad():
@@ -170,7 +168,7 @@ def evaluate(net, crops: Crops, ids, kp, verts, info, m: int, n_missing: int) ->
             for b, i in enumerate(ix.tolist()):
                 o = int(crops.obj[i])
                 R, t = fit_rigid(kp[o], modes[b] + crops.centre[i])
-                err = add_s(R, t, crops.R[i], crops.t[i], verts[o], info[o].is_symmetric, trees[o])
+                err = add_s(R, t, crops.R[i], crops.t[i], verts[o], info[o].is_symmetric)
                 ok.append((o, err < 0.1 * info[o].diameter))
     net.train()
     row: dict = {}
