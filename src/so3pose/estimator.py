@@ -78,6 +78,8 @@ class Estimator:
         self.image_scale = float(image_scale)
         self.depth_fill = bool(depth_fill)
         self.drop_plane = bool(drop_plane)
+        self.stage2: Any = None
+        """A :class:`so3pose.stage2.CropStage` that re-predicts each object's votes, or None."""
         self.seed = seed
         self.diameters = dict(diameters or {})
         self.symmetric_ids = [int(i) for i in symmetric_ids]
@@ -155,13 +157,20 @@ class Estimator:
         n = int(batch["points"].shape[1])
         passes = max(1, round(n / max(self.points_per_pass, 1)))
         if passes == 1:
-            return {k: v.float() for k, v in self.model(batch).items()}
-        per_point = ("points", "normals", "pix_idx")
-        slices = [torch.tensor_split(batch[k], passes, dim=1) for k in per_point]
-        outs = [self.model({**batch, **dict(zip(per_point, part, strict=True))})
-                for part in zip(*slices, strict=True)]  # fmt: skip
-        joined = ("seg_logits", "kp_ofst", "ctr_ofst", "rgb_feat")  # point axis 2 in each
-        return {k: torch.cat([o[k] for o in outs], dim=2).float() for k in joined if k in outs[0]}
+            outputs = {k: v.float() for k, v in self.model(batch).items()}
+        else:
+            per_point = ("points", "normals", "pix_idx")
+            slices = [torch.tensor_split(batch[k], passes, dim=1) for k in per_point]
+            outs = [self.model({**batch, **dict(zip(per_point, part, strict=True))})
+                    for part in zip(*slices, strict=True)]  # fmt: skip
+            joined = ("seg_logits", "kp_ofst", "ctr_ofst", "rgb_feat")  # point axis 2 in each
+            outputs = {k: torch.cat([o[k] for o in outs], dim=2).float()
+                       for k in joined if k in outs[0]}  # fmt: skip
+        if self.stage2 is not None:
+            outputs = self.stage2.refine(
+                batch, outputs, self.cls_to_obj, self.image_scale, self.kp_model
+            )
+        return outputs
 
     @torch.no_grad()
     def poses_for_batch(
@@ -222,5 +231,5 @@ class Estimator:
         from so3pose.engine.predict import check_frame
 
         check_frame(rgb, depth, K)
-        batch = self.frame_batch(rgb, depth, K, with_depth=search)
+        batch = self.frame_batch(rgb, depth, K, with_depth=search or self.stage2 is not None)
         return [tuple(p) for p in self.poses_for_batch(batch, icp=icp, search=search)[0]]  # type: ignore[misc]

@@ -182,7 +182,7 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
         image_scale=est.image_scale,
         depth_fill=est.depth_fill,
         drop_plane=est.drop_plane,
-        with_depth=any(m.get("search", False) for m in modes.values()),
+        with_depth=any(m.get("search", False) for m in modes.values()) or est.stage2 is not None,
         targets=cfg.oracle,
     )
     n_frames = len(data) if cfg.max_frames is None else min(len(data), cfg.max_frames)

@@ -1,0 +1,261 @@
+"""Stage 2: an object-centred crop network re-predicts the keypoint votes of stage 1's objects.
+
+The scene network (stage 1) segments the sampled points; its keypoint offsets are equivariant
+to turning the whole scene about its centroid, not to one object turning on the table, and in
+practice it learns centres and masks but not rotations. Stage 2 cuts each segmented object out
+of the full-resolution depth and runs a crop network (:mod:`so3pose.models.crop_nets`) on it,
+centred on the mean of its own points: a reference known at test time that moves exactly with
+the object, so the exactly equivariant crop network sees every orientation of the object as a
+rotation of its input.
+
+Per frame and per class ``c`` that stage 1 predicts (:meth:`CropStage.refine`):
+
+1. **Mask.** Stage 1's centre of the object (the mean-shift mode of its points' centre votes)
+   and the object's radius (its farthest keypoint from the centre, times ``radius_margin``) give
+   a ball; the valid depth pixels in it take the label of their nearest sampled point in 3D
+   (within ``max_link`` m), and those labelled ``c`` are the object's pixels.
+2. **Crop.** Their points, back-projected at full resolution, centred on their mean; ``n_points``
+   of them drawn (distinct, or all repeated when fewer), with depth normals and colours.
+3. **Votes.** The crop network's K + 1 offsets per crop point give that point's votes for the
+   crop stage's own keypoints (``point - offset``, centre last). The rigid fit of those keypoints
+   to a point's votes is that point's pose, which maps stage 1's keypoints to its votes for them
+   (the two stages need not share keypoints); each of stage 1's sampled points of class ``c``
+   takes the votes of its nearest crop point, written back as offsets (``kp_ofst``,
+   ``ctr_ofst``).
+
+Voting, fitting, ICP and the search then run unchanged (:mod:`so3pose.pose`). Objects with fewer
+than ``MIN_CROP_POINTS`` pixels keep stage 1's offsets.
+
+Frames and units: camera frame, metres; ``x_cam = R x_obj + t``.
+"""
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from so3pose.errors import So3poseError
+from so3pose.geometry import backproject_pixels, fit_rigid, normals_at_pixels
+
+__all__ = ["MIN_CROP_POINTS", "CropStage", "load_crop_stage", "save_crop_stage"]
+
+MIN_CROP_POINTS = 30
+"""Fewest object pixels with depth for a crop (fewer: stage 1's offsets are kept)."""
+KIND = "so3pose-crop-stage"
+
+
+class CropStage:
+    """A trained crop network and what it needs to cut crops.
+
+    Args:
+        net: a crop network, ``net(points (B,N,3) centred, normals, rgb (B,N,3) in [0,1],
+            cls (B,)) -> (B, K+1, N, 3)`` offsets (point minus keypoint, centre last).
+        obj_ids: BOP object id of each crop class (class index ``i`` is ``obj_ids[i]``).
+        keypoints: obj_id -> (K' + 1, 3) the keypoints the network votes for, centre last
+            (object frame, metres).
+        n_points: points per crop, as in training.
+        candidate: the network's name (``so3pose.models.crop_nets.CANDIDATES``).
+        radius_margin: factor of the object's radius for the ball of its pixels.
+        max_link: a pixel further than this (m) from every sampled point is not labelled.
+        seed: seed of the crop draws (predictions are deterministic).
+    """
+
+    def __init__(
+        self,
+        net: torch.nn.Module,
+        obj_ids: Sequence[int],
+        keypoints: Mapping[int, np.ndarray],
+        n_points: int,
+        candidate: str = "vn",
+        radius_margin: float = 1.15,
+        max_link: float = 0.02,
+        seed: int = 0,
+    ) -> None:
+        self.net = net.eval()
+        self.obj_ids = [int(o) for o in obj_ids]
+        self.keypoints = {int(o): np.asarray(keypoints[o], np.float64) for o in self.obj_ids}
+        self.n_points = int(n_points)
+        self.candidate = candidate
+        self.radius_margin = float(radius_margin)
+        self.max_link = float(max_link)
+        self.seed = int(seed)
+
+    def to(self, device: torch.device) -> "CropStage":
+        self.net = self.net.to(device)
+        return self
+
+    def object_pixels(
+        self,
+        depth: np.ndarray,
+        K: np.ndarray,
+        points: np.ndarray,
+        labels: np.ndarray,
+        c: int,
+        centre: np.ndarray,
+        radius: float,
+    ) -> np.ndarray:
+        """(M,) flat pixel indices of class ``c``'s object (step 1 of the module docstring).
+
+        Args:
+            depth: (H, W) metres; K: (3, 3); points: (N, 3) sampled points, camera frame;
+            labels: (N,) their classes (0 = background); c: the class; centre: (3,) stage 1's
+            centre of the object, camera frame; radius: the ball's radius, metres.
+        """
+        H, W = depth.shape
+        z = float(centre[2])
+        if z <= radius:
+            return np.zeros(0, np.int64)
+        u = K[0, 0] * centre[0] / z + K[0, 1] * centre[1] / z + K[0, 2]
+        v = K[1, 1] * centre[1] / z + K[1, 2]
+        r_px = max(K[0, 0], K[1, 1]) * radius / (z - radius)  # the ball's image, bounded
+        u0, u1 = max(int(np.floor(u - r_px)), 0), min(int(np.ceil(u + r_px)) + 1, W)
+        v0, v1 = max(int(np.floor(v - r_px)), 0), min(int(np.ceil(v + r_px)) + 1, H)
+        if u0 >= u1 or v0 >= v1:
+            return np.zeros(0, np.int64)
+        box = depth[v0:v1, u0:u1]
+        vv, uu = np.nonzero(np.isfinite(box) & (box > 0))
+        pix = ((vv + v0) * W + (uu + u0)).astype(np.int64)
+        if len(pix) == 0:
+            return pix
+        pts = backproject_pixels(depth, K, pix)
+        inside = np.linalg.norm(pts - centre, axis=1) <= radius
+        pix, pts = pix[inside], pts[inside]
+        if len(pix) == 0:
+            return pix
+        dist, nearest = cKDTree(points).query(pts)
+        return pix[(dist <= self.max_link) & (labels[np.minimum(nearest, len(labels) - 1)] == c)]
+
+    def _crop(self, depth, K, rgb, image_scale, pix, rng):
+        """Centred crop (n, 3), normals, colours (n, 3) in [0, 1], its points and centre."""
+        from so3pose.data.sampling import choose_indices, scale_pixel_index
+
+        pts = backproject_pixels(depth, K, pix)
+        centre = pts.mean(axis=0)
+        pick = choose_indices(len(pix), self.n_points, rng)
+        sel = pix[pick]
+        H, W = depth.shape
+        rgb_idx = scale_pixel_index(sel, H, W, image_scale)
+        colours = rgb.reshape(3, -1)[:, rgb_idx].T
+        return pts[pick] - centre, normals_at_pixels(depth, K, sel), colours, pts[pick], centre
+
+    @torch.no_grad()
+    def refine(
+        self,
+        batch: Mapping[str, Any],
+        outputs: Mapping[str, torch.Tensor],
+        cls_to_obj: Mapping[int, int],
+        image_scale: float,
+        kp_model: Mapping[int, np.ndarray],
+    ) -> dict[str, torch.Tensor]:
+        """Stage 1's outputs with the offsets of each predicted object's points from its crop.
+
+        Args:
+            batch: the Batch dict, with ``depth (B, H, W)`` and ``K_depth (B, 3, 3)``.
+            outputs: stage 1's ``seg_logits (B, C+1, N)``, ``kp_ofst (B, K, N, 3)``,
+                ``ctr_ofst (B, 1, N, 3)`` (metres).
+            cls_to_obj: stage 1's class -> BOP object id.
+            image_scale: the factor of the batch's RGB image to the depth image.
+            kp_model: stage 1's class -> (K + 1, 3) model keypoints, centre last (object
+                frame, metres): the object's radius.
+
+        Returns:
+            a copy of ``outputs`` with new ``kp_ofst`` / ``ctr_ofst`` on the points of every
+            object that had a crop.
+        """
+        if "depth" not in batch or "K_depth" not in batch:
+            raise So3poseError("stage 2 needs the depth image in the batch (with_depth=True)")
+        from so3pose.voting import mean_shift
+
+        out = dict(outputs)
+        kp_ofst, ctr_ofst = outputs["kp_ofst"].clone(), outputs["ctr_ofst"].clone()
+        labels_all = outputs["seg_logits"].argmax(1).cpu().numpy()
+        device = next(self.net.parameters()).device
+        rng = np.random.default_rng(self.seed)
+        for b in range(labels_all.shape[0]):
+            depth = batch["depth"][b].cpu().numpy().astype(np.float64)
+            K = batch["K_depth"][b].cpu().numpy().astype(np.float64)
+            rgb = batch["rgb"][b].cpu().numpy()
+            points = batch["points"][b].cpu().numpy().astype(np.float64)
+            labels = labels_all[b]
+            for c in np.unique(labels):
+                obj = cls_to_obj.get(int(c))
+                if c == 0 or obj is None or obj not in self.obj_ids:
+                    continue
+                idx = np.flatnonzero(labels == c)
+                votes_c = torch.as_tensor(points[idx] - ctr_ofst[b, 0, idx].cpu().numpy())
+                centre_1, _ = mean_shift(votes_c[None])
+                kp = np.asarray(kp_model[int(c)], np.float64)
+                radius = self.radius_margin * float(np.linalg.norm(kp - kp[-1], axis=1).max())
+                pix = self.object_pixels(depth, K, points, labels, int(c),
+                                         centre_1[0].numpy(), radius)  # fmt: skip
+                if len(pix) < MIN_CROP_POINTS:
+                    continue
+                q, nrm, col, p_cam, centre = self._crop(depth, K, rgb, image_scale, pix, rng)
+                as_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)[None]  # noqa: E731
+                cls = torch.tensor([self.obj_ids.index(obj)], device=device)
+                off = self.net(as_t(q), as_t(nrm), as_t(col), cls)[0].double().cpu().numpy()
+                own_votes = torch.as_tensor(p_cam[None] - off).transpose(0, 1)  # (n, K'+1, 3)
+                R, t = fit_rigid(torch.as_tensor(self.keypoints[obj]), own_votes)  # per point
+                kp1 = torch.as_tensor(np.asarray(kp_model[int(c)], np.float64))
+                votes = (torch.einsum("nij,kj->kni", R, kp1) + t[None]).numpy()  # (K+1, n, 3)
+                _, near = cKDTree(p_cam).query(points[idx])
+                new = points[idx][None] - votes[:, near]  # (K+1, M, 3) offsets of the samples
+                new_t = torch.as_tensor(new, dtype=kp_ofst.dtype, device=kp_ofst.device)
+                kp_ofst[b, :, idx] = new_t[:-1]
+                ctr_ofst[b, 0, idx] = new_t[-1]
+        out["kp_ofst"], out["ctr_ofst"] = kp_ofst, ctr_ofst
+        return out
+
+
+def save_crop_stage(path: str | Path, stage: CropStage) -> None:
+    """Write a crop stage checkpoint (atomically; loads with ``weights_only=True``)."""
+    import os
+
+    path = Path(path)
+    doc = {
+        "kind": KIND,
+        "candidate": stage.candidate,
+        "net": stage.net.state_dict(),
+        "obj_ids": stage.obj_ids,
+        "keypoints": {str(o): torch.as_tensor(k) for o, k in stage.keypoints.items()},
+        "n_points": stage.n_points,
+        "n_classes": int(getattr(stage.net, "n_classes", len(stage.obj_ids))),
+        "n_out": int(getattr(stage.net, "n_out", 0)),
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(doc, tmp)
+    os.replace(tmp, path)
+
+
+def load_crop_stage(path: str | Path, obj_ids: Sequence[int] | None = None) -> CropStage:
+    """Load a crop stage; with ``obj_ids`` (stage 1's), check that it knows those objects.
+
+    Raises:
+        So3poseError: missing or foreign file, or a stage for other objects.
+    """
+    from so3pose.models.crop_nets import make_crop_net
+
+    path = Path(path)
+    if not path.is_file():
+        raise So3poseError(f"stage 2 checkpoint not found: {path}")
+    try:
+        doc = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unreadable file is one error
+        raise So3poseError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
+    if not isinstance(doc, dict) or doc.get("kind") != KIND:
+        raise So3poseError(f"{path}: not a so3pose stage 2 (crop network) checkpoint")
+    if obj_ids is not None and not set(int(o) for o in obj_ids) <= set(doc["obj_ids"]):
+        missing = sorted(set(int(o) for o in obj_ids) - set(doc["obj_ids"]))
+        raise So3poseError(f"{path}: stage 2 was trained for objects {doc['obj_ids']}, "
+                           f"not for {missing}")  # fmt: skip
+    net = make_crop_net(doc["candidate"], int(doc["n_classes"]), int(doc["n_out"]))
+    try:
+        net.load_state_dict(doc["net"])
+    except RuntimeError as e:
+        raise So3poseError(f"{path}: weights do not fit the {doc['candidate']} network") from e
+    keypoints = {int(o): k.double().numpy() for o, k in doc["keypoints"].items()}
+    return CropStage(net, doc["obj_ids"], keypoints, int(doc["n_points"]),
+                     candidate=doc["candidate"])  # fmt: skip
