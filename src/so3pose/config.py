@@ -4,6 +4,10 @@ One dataclass per command, composed of plain fields (model details live in
 ``so3pose.models.PoseNetConfig``; here only the model *name* and overrides are kept). The resolved
 :class:`TrainConfig` is written to ``RUN/config.json`` and read back by ``evaluate``, ``predict``
 and :class:`so3pose.Estimator`, so every field must stay JSON-serialisable.
+
+These classes are also the one definition of the ``train`` / ``evaluate`` / ``predict`` options:
+``so3pose.commands._dataclass_args`` makes one option per field, its help the docstring under the
+field, its flag and choices from ``metadata["cli"]`` (:func:`cli`).
 """
 
 import dataclasses
@@ -12,9 +16,30 @@ from typing import Any
 
 from so3pose.errors import So3poseError
 
-MODEL_CHOICES = ("small", "paper", "E", "E+F", "E+F+S", "baseline")
 SCHEDULES = ("cyclic", "cosine")
+"""Learning-rate schedules of :class:`so3pose.engine.schedule.LRSchedule`."""
 DEVICES = ("auto", "cpu", "cuda")
+"""Device names of :func:`so3pose.engine.distributed.resolve_device`."""
+
+
+def model_names() -> tuple[str, ...]:
+    """The model names of :func:`so3pose.models.build_model` (imports the model code)."""
+    from so3pose.models import MODEL_NAMES
+
+    return MODEL_NAMES
+
+
+def backend_names() -> tuple[str, ...]:
+    """The network runtimes of :func:`so3pose.runtime_onnx.load_estimator`."""
+    from so3pose.runtime_onnx import BACKENDS
+
+    return tuple(BACKENDS)
+
+
+def cli(**options: Any) -> dict[str, Any]:
+    """``field(metadata=cli(flag=..., metavar=..., choices=..., group=...))``: how a field looks
+    on the command line (``so3pose.commands._dataclass_args``)."""
+    return {"cli": options}
 
 
 @dataclass
@@ -25,53 +50,70 @@ class TrainConfig:
     when none is given).
     """
 
-    data: list[str]
+    data: list[str] = field(metadata=cli(metavar="DIR"))
     """BOP dataset folders to train on (their training splits are used)."""
-    out: str
-    """Run folder (config, keypoints, model points, checkpoints, log)."""
-    model: str = "small"
+    out: str = field(metadata=cli(metavar="RUN"))
+    """Run folder to write (config, keypoints, model points, checkpoints, log)."""
+    model: str = field(default="small", metadata=cli(choices=model_names))
     """Model name for ``so3pose.models.build_model``."""
-    model_overrides: dict[str, Any] = field(default_factory=dict)
-    """Extra keyword arguments for ``build_model`` (e.g. a tiny model in tests)."""
+    model_overrides: dict[str, Any] = field(default_factory=dict, metadata=cli(flag="--model-arg"))
+    """Override a field of the model config (``so3pose.models.PoseNetConfig``), e.g.
+    ``head_hidden=16``."""
     obj_ids: list[int] | None = None
-    """Objects to learn (BOP obj_id); ``None``: every object of the datasets' models_info."""
-    train_splits: list[str] | None = None
+    """Comma-separated objects to learn (BOP obj_id); ``None``: every object of the datasets'
+    models_info."""
+    train_splits: list[str] | None = field(
+        default=None, metadata=cli(flag="--split", metavar="NAME")
+    )
     """Splits to train on; ``None``: every split folder whose name starts with ``train``."""
-    val_split: str | None = None
+    val_split: str | None = field(default=None, metadata=cli(metavar="NAME"))
     """Split of the first dataset used for validation losses (``None``: no validation)."""
-    epochs: int | None = None
-    minutes: float | None = None
-    steps: int | None = None
+    epochs: int | None = field(default=None, metadata=cli(group="budget"))
+    """Passes over the training frames (10 when none of epochs, minutes, steps is given)."""
+    minutes: float | None = field(default=None, metadata=cli(group="budget"))
+    """Wall-clock training budget, minutes."""
+    steps: int | None = field(default=None, metadata=cli(group="budget"))
+    """Optimizer steps to train."""
     batch_size: int = 4
     """Batch size per process (DDP: per rank)."""
-    n_points: int | None = None
+    n_points: int | None = field(default=None, metadata=cli(flag="--points", metavar="N"))
     """Points sampled per frame; ``None``: 12800 for ``paper``, 1024 otherwise."""
     n_keypoints: int = 8
+    """Keypoints per object (farthest-point sampled on the model surface), plus the centre."""
     image_scale: float = 1.0
     """Resize the RGB image by this factor before the network (points keep full resolution)."""
     depth_fill: bool = False
-    """Fill depth holes (morphological completion) before sampling points."""
-    lr_schedule: str = "cyclic"
+    """Fill depth holes (morphological completion) before sampling points (as the paper on
+    YCB-V)."""
+    lr_schedule: str = field(default="cyclic", metadata=cli(choices=SCHEDULES))
     """``cyclic`` (triangular, FFB6D) or ``cosine``."""
     lr_min: float = 1e-5
+    """Lowest learning rate of the schedule."""
     lr_max: float = 1e-3
+    """Highest learning rate of the schedule."""
     n_cycles: int = 3
     """Triangular cycles over the whole training (FFB6D: step_size_up = total / 6)."""
     weight_decay: float = 0.0
-    device: str = "auto"
+    """L2 weight decay of Adam."""
+    device: str = field(default="auto", metadata=cli(choices=DEVICES))
+    """``auto``: CUDA when available, else the CPU."""
     workers: int = 2
+    """Data-loading processes."""
     seed: int = 0
-    init: str | None = None
+    """Seed of the initial weights, the frame order, point sampling and augmentation."""
+    init: str | None = field(default=None, metadata=cli(metavar="RUN_OR_PT"))
     """Start from the weights of this checkpoint (a run folder or a ``.pt``; fine-tuning): same
     model config, objects and keypoints. Optimizer, schedule and step start afresh."""
     augment: bool = True
+    """Colour and depth augmentation of the training frames."""
     amp: bool = True
     """Mixed precision on CUDA (ignored on CPU)."""
-    ckpt_every: int = 200
+    ckpt_every: int = field(default=200, metadata=cli(metavar="STEPS"))
     """Write ``last.pt`` every this many steps (and at every epoch end)."""
-    val_every: int | None = None
+    val_every: int | None = field(default=None, metadata=cli(metavar="STEPS"))
     """Validate every this many steps; ``None``: at every epoch end."""
-    max_val_frames: int = 200
+    max_val_frames: int = field(default=200, metadata=cli(metavar="N"))
+    """Validation frames at most (the first ones of the validation split)."""
 
     def __post_init__(self) -> None:
         self.validate()
@@ -80,14 +122,16 @@ class TrainConfig:
         """Raise :class:`So3poseError` naming the offending option."""
         if not self.data:
             raise So3poseError("--data: give at least one BOP dataset folder")
-        if self.model not in MODEL_CHOICES:
-            raise So3poseError(f"--model {self.model!r}: choose one of {', '.join(MODEL_CHOICES)}")
+        if self.model not in model_names():
+            raise So3poseError(f"--model {self.model!r}: choose one of {', '.join(model_names())}")
         bounds = [x is not None for x in (self.epochs, self.minutes, self.steps)]
         if sum(bounds) > 1:
             raise So3poseError("give only one of --epochs, --minutes and --steps")
         if sum(bounds) == 0:
             self.epochs = 10
-        for name in ("epochs", "steps", "batch_size", "n_keypoints", "ckpt_every", "n_cycles"):
+        positive = ("epochs", "steps", "batch_size", "n_keypoints", "ckpt_every", "n_cycles",
+                    "max_val_frames")  # fmt: skip
+        for name in positive:
             value = getattr(self, name)
             if value is not None and (not isinstance(value, int) or value < 1):
                 raise So3poseError(f"--{name.replace('_', '-')} must be a positive integer")
@@ -105,6 +149,8 @@ class TrainConfig:
             raise So3poseError("learning rates must satisfy 0 < lr_min <= lr_max")
         if self.device not in DEVICES:
             raise So3poseError(f"--device {self.device!r}: choose auto, cpu or cuda")
+        if not self.weight_decay >= 0:
+            raise So3poseError("--weight-decay must be >= 0")
         if self.workers < 0:
             raise So3poseError("--workers must be >= 0")
         if self.obj_ids is not None and (not self.obj_ids or min(self.obj_ids) < 1):
@@ -129,55 +175,73 @@ class TrainConfig:
             raise So3poseError(f"{source}: not a so3pose training config ({e})") from None
 
 
+@dataclass(kw_only=True)
+class RuntimeOptions:
+    """Where and how the network runs, and the refinement after it (``evaluate``, ``predict``)."""
+
+    icp: bool = False
+    """Refine the poses with ICP against the observed points."""
+    search: bool = False
+    """Model-based pose search after the network: ICP from 1024 rotations about the estimated
+    centre, scored on the depth image (``so3pose.geometry.pose_search``)."""
+    device: str = field(default="auto", metadata=cli(choices=DEVICES))
+    """``auto``: CUDA when available, else the CPU (the ``onnx`` backend runs on the CPU)."""
+    backend: str = field(default="torch", metadata=cli(choices=backend_names))
+    """Network runtime: ``torch`` or ``onnx`` (ONNX Runtime, CPU; ``so3pose.runtime_onnx``;
+    needs ``pip install -e ".[export]"``)."""
+    onnx: str | None = field(default=None, metadata=cli(metavar="FILE"))
+    """With ``--backend onnx``: a file from ``so3pose export`` (``None``: exported on first use;
+    the first frame's time then includes the export)."""
+    points: int | None = field(default=None, metadata=cli(metavar="N"))
+    """Points sampled per frame (``None``: the training run's ``n_points``); more run the network
+    in passes over disjoint samples of the training count, at proportional network time."""
+
+
 @dataclass
-class EvalConfig:
+class EvalConfig(RuntimeOptions):
     """Everything ``so3pose evaluate`` needs."""
 
     run: str
     """Run folder or checkpoint file."""
-    dataset: str
-    out: str
+    dataset: str = field(metadata=cli(metavar="DIR"))
+    """BOP dataset folder."""
+    out: str = field(metadata=cli(metavar="DIR"))
+    """Output folder (results CSV, report.json, table.txt, accuracy.png, overlays/)."""
     split: str = "test"
-    targets: str | None = None
-    """BOP targets json; ``None``: the split's (``bop.default_targets``) when present."""
-    icp: bool = False
-    search: bool = False
-    """Model-based multi-start ICP after the network (``so3pose.geometry.pose_search``)."""
+    """Split of the dataset to evaluate."""
+    targets: str | None = field(default=None, metadata=cli(metavar="FILE"))
+    """BOP targets json; ``None``: the split's (``<split>_targets_bop19.json``, or
+    ``test_targets_bop19.json`` for a ``test*`` split) when present."""
     oracle: bool = False
-    """Feed ground-truth labels and offsets through voting and fitting (no network)."""
-    device: str = "auto"
-    backend: str = "torch"
-    """Network runtime: ``torch`` or ``onnx`` (ONNX Runtime, CPU; ``so3pose.runtime_onnx``)."""
-    onnx: str | None = None
-    """Exported ONNX file for ``backend="onnx"`` (None: exported on first use)."""
+    """Feed ground-truth labels and offsets through voting and fitting (no network: checks all
+    but the network)."""
     workers: int = 0
-    n_overlays: int = 4
+    """Data-loading processes."""
+    n_overlays: int = field(default=4, metadata=cli(flag="--overlays", metavar="N"))
+    """Overlay images of the first N frames."""
     symmetric_ids: list[int] | None = None
-    max_frames: int | None = None
-    points: int | None = None
-    """Points sampled per frame; ``None``: the training run's ``n_points``."""
+    """Comma-separated object ids scored with ADD-S (``None``: the symmetric objects of
+    models_info)."""
+    max_frames: int | None = field(default=None, metadata=cli(metavar="N"))
+    """Evaluate only the first N frames."""
 
 
 @dataclass
-class PredictConfig:
+class PredictConfig(RuntimeOptions):
     """Everything ``so3pose predict`` needs."""
 
     run: str
-    rgb: str
-    depth: str
-    K: tuple[float, float, float, float]
-    """fx, fy, cx, cy in pixels."""
-    out: str
-    depth_scale: float = 1.0
-    """Millimetres per raw depth unit, as BOP's ``depth_scale`` (metres = raw * S / 1000)."""
-    icp: bool = False
-    search: bool = False
-    """Model-based multi-start ICP after the network (``so3pose.geometry.pose_search``)."""
-    overlay: str | None = None
-    device: str = "auto"
-    backend: str = "torch"
-    """Network runtime: ``torch`` or ``onnx`` (ONNX Runtime, CPU; ``so3pose.runtime_onnx``)."""
-    onnx: str | None = None
-    """Exported ONNX file for ``backend="onnx"`` (None: exported on first use)."""
-    points: int | None = None
-    """Points sampled per frame; ``None``: the training run's ``n_points``."""
+    """Run folder or checkpoint file."""
+    rgb: str = field(metadata=cli(metavar="FILE"))
+    """8-bit colour image."""
+    depth: str = field(metadata=cli(metavar="FILE"))
+    """Depth image (16-bit PNG of raw units, or ``.npy``)."""
+    K: tuple[float, float, float, float] = field(metadata=cli(metavar="fx,fy,cx,cy"))
+    """Intrinsics in pixels."""
+    out: str = field(metadata=cli(metavar="poses.json"))
+    """Output JSON of the poses."""
+    depth_scale: float = field(default=1.0, metadata=cli(metavar="S"))
+    """Millimetres per raw depth unit, as BOP's ``depth_scale``: metres = raw * S / 1000 (1 for
+    mm PNGs, 0.1 for YCB-Video, 1000 for ``.npy`` in metres)."""
+    overlay: str | None = field(default=None, metadata=cli(metavar="out.png"))
+    """Also write an overlay image of the poses."""
