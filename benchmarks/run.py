@@ -12,7 +12,8 @@ One command (``python benchmarks/run.py`` or ``so3pose bench``) prints, on the C
    ground-truth labels and offsets with 5 mm Gaussian noise and 20 % of the points voting
    uniformly at random within 0.3 m. Backends: ``torch`` (eager, under ``inference_mode``) and
    ``onnx`` (ONNX Runtime, ``so3pose.runtime_onnx``; the kNN graph is computed outside the
-   graph by cKDTree in both). The ``small`` model sees the RGB image at its configured size
+   graph by cKDTree in both; left out with a one-line note when onnx / onnxruntime are not
+   installed). The ``small`` model sees the RGB image at its configured size
    (240x320, ``image_scale`` 0.5) and samples 2048 points; ``paper`` 480x640 and 12800 points.
 2. **Training throughput** (samples/s) of a full step (forward, losses incl. the SO3 loss,
    backward, Adam) on batches of real samples of rendered frames (batch 4 for ``small``,
@@ -54,6 +55,10 @@ if str(BENCH_DIR) not in sys.path:
     sys.path.insert(0, str(BENCH_DIR))
 
 SECTIONS = ("latency", "train", "ratios")
+BACKENDS = ("torch", "onnx")
+ONNX_PACKAGES = ("onnx", "onnxruntime")
+ONNX_INSTALL = 'pip install -e ".[export]"'
+
 STAGES = (
     ("sampling", "point sampling + normals"),
     ("rgb", "2D encoder (at the sampled pixels)"),
@@ -507,19 +512,26 @@ def ratios(quick: bool, repeats: int) -> list[tuple[str, str]]:
         )
     )
 
-    from sklearn.cluster import MeanShift
-
     votes = bench_voting.votes_2000(np.random.default_rng(0))
     v32 = torch.tensor(votes, dtype=torch.float32)
-    t_sk = timed(lambda: MeanShift(bandwidth=0.04).fit(votes), 1 if quick else 3, warmup=0)
     t_ms = timed(lambda: mean_shift(v32), repeats * 3)
-    rows.append(
-        (
-            "mean shift vs sklearn MeanShift (2000 votes)",
-            f"{med(t_sk) / med(t_ms):.0f}x wall, {med(t_sk, 'cpu') / med(t_ms, 'cpu'):.0f}x CPU "
-            f"(so3pose {med(t_ms) * 1e3:.1f} ms, sklearn {med(t_sk) * 1e3:.0f} ms)",
+    label = "mean shift vs sklearn MeanShift (2000 votes)"
+    try:
+        from sklearn.cluster import MeanShift
+    except ImportError:  # a test dependency, not one of the package's
+        rows.append(
+            (label, f"not run (scikit-learn not installed; so3pose {med(t_ms) * 1e3:.1f} ms)")
         )
-    )
+    else:
+        t_sk = timed(lambda: MeanShift(bandwidth=0.04).fit(votes), 1 if quick else 3, warmup=0)
+        rows.append(
+            (
+                label,
+                f"{med(t_sk) / med(t_ms):.0f}x wall, "
+                f"{med(t_sk, 'cpu') / med(t_ms, 'cpu'):.0f}x CPU "
+                f"(so3pose {med(t_ms) * 1e3:.1f} ms, sklearn {med(t_sk) * 1e3:.0f} ms)",
+            )
+        )
 
     sizes = (1600, 3200) if quick else (3200, 6400, 12800)
     for task in ("kdtree", "forward"):
@@ -571,8 +583,9 @@ def print_latency(results: list[dict]) -> None:
     print(f"{'poses, max error (noisy GT votes)':<36}" + "".join(f"{e:>{w}}" for e in errs))
     flops = [f"{r['gflops']:.1f}" for r in results]
     print(f"{'network GFLOP per frame (matmul/conv)':<36}" + "".join(f"{f:>{w}}" for f in flops))
-    diffs = [f"{r['onnx_max_abs_diff']:.1e}" for r in results]
-    print(f"{'max |ONNX - torch| output':<36}" + "".join(f"{d:>{w}}" for d in diffs))
+    if any("network (onnx)" in r["times"] for r in results):
+        diffs = [f"{r['onnx_max_abs_diff']:.1e}" for r in results]
+        print(f"{'max |ONNX - torch| output':<36}" + "".join(f"{d:>{w}}" for d in diffs))
     print(
         f"{'peak RSS of the process (MB)':<36}"
         + "".join(f"{r['peak_mb']:>{w}.0f}" for r in results)
@@ -605,13 +618,54 @@ def print_train(results: list[dict]) -> None:
         )
 
 
+def missing_packages(names: tuple[str, ...]) -> list[str]:
+    """The packages of ``names`` that cannot be imported."""
+    import importlib
+
+    out = []
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            out.append(name)
+    return out
+
+
+def resolve_backends(requested: list[str] | None) -> tuple[list[str], str | None]:
+    """The latency table's backends and a one-line note when the ONNX rows are left out.
+
+    ``requested`` None (the default): torch, and onnx when onnx and onnxruntime import. An
+    explicit ``onnx`` without them is a :class:`So3poseError` naming the install command.
+    """
+    from so3pose.errors import So3poseError
+
+    backends = list(requested or BACKENDS)
+    if "onnx" not in backends:
+        return backends, None
+    absent = missing_packages(ONNX_PACKAGES)
+    if not absent:
+        return backends, None
+    names = " and ".join(absent)
+    if requested is not None:
+        raise So3poseError(f"--backends onnx needs {names}, not installed here: {ONNX_INSTALL}")
+    backends.remove("onnx")
+    return backends, f"ONNX Runtime rows: not run ({names} not installed; {ONNX_INSTALL} adds them)"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="CI-size run (small inputs, 2 repeats)")
     ap.add_argument("--models", nargs="+", default=["small", "paper"], metavar="NAME")
     ap.add_argument("--repeats", type=int, default=None, help="runs per figure (default 5)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
-    ap.add_argument("--backends", nargs="+", default=["torch", "onnx"], choices=("torch", "onnx"))
+    ap.add_argument(
+        "--backends",
+        nargs="+",
+        default=None,
+        choices=BACKENDS,
+        help="network runtimes of the latency table (default: torch, and onnx when onnx and "
+        "onnxruntime are installed)",
+    )
     ap.add_argument("--skip", nargs="*", default=[], choices=SECTIONS, help="sections to skip")
     ap.add_argument("--json", default=None, metavar="FILE", help="also write the raw figures")
     ap.add_argument(
@@ -629,7 +683,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.child:
         kind, name = args.child[0], args.child[1]
         if kind == "latency":
-            res = latency_child(name, repeats, args.quick, args.backends)
+            res = latency_child(name, repeats, args.quick, args.backends or ["torch"])
         elif kind == "ratios":
             res = {"rows": ratios(args.quick, repeats)}
         else:
@@ -643,6 +697,7 @@ def main(argv: list[str] | None = None) -> int:
 
         policy = args.omp_wait_policy.upper()
         os.environ["OMP_WAIT_POLICY"] = default_wait_policy() if policy == "AUTO" else policy
+    backends, onnx_note = resolve_backends(args.backends)
     common = ["--threads", str(args.threads), "--repeats", str(repeats)]
     common += ["--quick"] if args.quick else []
     load0 = os.getloadavg()[0]
@@ -654,9 +709,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     if not torch.cuda.is_available():
         print("CUDA: not run (no GPU on this machine)")
-    raw: dict[str, object] = {"argv": sys.argv[1:], "load_start": load0}
+    if onnx_note:
+        print(onnx_note)
+    raw: dict[str, object] = {"argv": sys.argv[1:], "load_start": load0, "backends": backends}
     if "latency" not in args.skip:
-        lat = [child(["latency", n, *common, "--backends", *args.backends]) for n in args.models]
+        lat = [child(["latency", n, *common, "--backends", *backends]) for n in args.models]
         raw["latency"] = lat
         print_latency(lat)
     if "train" not in args.skip:
@@ -677,4 +734,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from so3pose.errors import So3poseError
+
+    try:
+        raise SystemExit(main())
+    except So3poseError as e:
+        print(f"benchmarks/run.py: error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None

@@ -17,7 +17,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=None, help="runs per figure (default 5)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     parser.add_argument(
-        "--backends", nargs="+", default=["torch", "onnx"], choices=("torch", "onnx")
+        "--backends",
+        nargs="+",
+        default=None,
+        choices=("torch", "onnx"),
+        help="network runtimes of the latency table (default: torch, and onnx when onnx and "
+        "onnxruntime are installed)",
     )
     parser.add_argument(
         "--skip", nargs="*", default=[], choices=("latency", "train", "ratios"), help="sections"
@@ -38,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
             f"so3pose bench runs {SCRIPT}, which is missing: run it from a source checkout"
         )
     argv = ["--models", *args.models, "--threads", str(args.threads)]
-    argv += ["--backends", *args.backends]
+    argv += ["--backends", *args.backends] if args.backends else []
     argv += ["--quick"] if args.quick else []
     argv += ["--repeats", str(args.repeats)] if args.repeats else []
     argv += ["--skip", *args.skip] if args.skip else []

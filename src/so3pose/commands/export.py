@@ -3,6 +3,7 @@
 import argparse
 from pathlib import Path
 
+from so3pose.commands._extras import require_onnx
 from so3pose.errors import So3poseError
 
 HELP = "export a run's network to ONNX (for the ONNX Runtime backend: --backend onnx)"
@@ -43,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".onnx":
         raise So3poseError(f"--out {out}: expected a .onnx file name")
+    require_onnx("so3pose export", ("onnx",))
     export_run(args.run, out, image_size=size, opset=args.opset)
     meta = read_metadata(out)
     h, w = meta["image_size"]

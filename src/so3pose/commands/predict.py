@@ -3,6 +3,7 @@
 import argparse
 
 from so3pose.commands._dataclass_args import add_config_arguments, config_from_args
+from so3pose.commands._extras import require_onnx
 from so3pose.config import PredictConfig
 
 HELP = "poses for one RGB-D frame (RGB + depth + K) -> JSON [+ overlay PNG]"
@@ -17,6 +18,8 @@ def run(args: argparse.Namespace) -> int:
     from so3pose.engine.predict import predict
 
     cfg = config_from_args(PredictConfig, args)
+    if cfg.backend == "onnx":
+        require_onnx("--backend onnx")
     poses = predict(cfg)
     print(f"{len(poses)} pose(s) written to {cfg.out}")
     for obj_id, _R, t, score in poses:
