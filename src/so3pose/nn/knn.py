@@ -50,6 +50,13 @@ def knn_indices(points: Tensor, k: int, chunk_size: int = 1024, method: str = "a
         return _knn_kdtree(points, k)
     if method != "brute":
         raise So3poseError(f"knn_indices: method must be auto, brute or kdtree, got {method!r}")
+    with torch.autocast(points.device.type, enabled=False):  # no bf16/fp16 distances (AMP)
+        return _knn_brute(points.float(), k, chunk_size)
+
+
+def _knn_brute(points: Tensor, k: int, chunk_size: int) -> Tensor:
+    """:func:`knn_indices` by chunked distance matrices (float32, autocast off)."""
+    b, n, _ = points.shape
     # Centring reduces cancellation in |a|^2 + |b|^2 - 2 a.b (distances are unchanged).
     pts = points - points.mean(dim=1, keepdim=True)
     sq = (pts * pts).sum(dim=-1)  # (B, N)
