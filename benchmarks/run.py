@@ -71,14 +71,27 @@ STAGES = (
 
 
 # -- timing helpers ------------------------------------------------------------------------------
+DEVICE = torch.device("cpu")
+"""Where the measured network runs (``--device``); set by the child processes."""
+
+
+def sync() -> None:
+    """Wait for the queued CUDA work (kernels run asynchronously), so the clock sees it."""
+    if DEVICE.type == "cuda":
+        torch.cuda.synchronize(DEVICE)
+
+
 def timed(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict[str, list[float]]:
-    """Wall-clock and process CPU seconds (all threads) of ``repeats`` calls after ``warmup``."""
+    """Wall-clock and process CPU seconds (all threads) of ``repeats`` calls after ``warmup``
+    (CUDA synchronised before each clock reading)."""
     for _ in range(warmup):
         fn()
     wall, cpu = [], []
     for _ in range(repeats):
+        sync()
         c0, t0 = time.process_time(), time.perf_counter()
         fn()
+        sync()
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
     return {"wall": wall, "cpu": cpu}
@@ -163,7 +176,8 @@ def make_scene(seed: int = 0, height: int = 480, width: int = 640, n_objects: in
 
 
 def noisy_outputs(sample: dict, rng: np.random.Generator, noise=0.005, bad=0.2) -> dict:
-    """Outputs of a 'trained' network for voting: GT labels/offsets + noise + bad voters."""
+    """Outputs of a 'trained' network for voting: GT labels/offsets + noise + bad voters
+    (on :data:`DEVICE`, where the network's outputs would be)."""
     kp = sample["kp_ofst"].double().numpy()
     ctr = sample["ctr_ofst"].double().numpy()
     ofst = np.concatenate([kp, ctr])
@@ -172,12 +186,13 @@ def noisy_outputs(sample: dict, rng: np.random.Generator, noise=0.005, bad=0.2) 
     is_bad = rng.random(n) < bad
     ofst[:, is_bad] += rng.uniform(-0.3, 0.3, (ofst.shape[0], int(is_bad.sum()), 3))
     ofst_t = torch.from_numpy(ofst.astype(np.float32))
-    return {
+    out = {
         "points": sample["points"],
         "labels": sample["labels"],
         "kp_ofst": ofst_t[:-1],
         "ctr_ofst": ofst_t[-1:],
     }
+    return {k: v.to(DEVICE) for k, v in out.items()}
 
 
 # -- 1. per-frame latency ------------------------------------------------------------------------
@@ -202,7 +217,11 @@ def _e2i_elementwise(f: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
 
 
 def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> dict:
-    """Stage times of one model on the benchmark frame and before/after pairs (fresh process)."""
+    """Stage times of one model on the benchmark frame and before/after pairs (fresh process).
+
+    The network, its inputs and the voting run on :data:`DEVICE`; point sampling, the kNN
+    reference pairs and ICP on the CPU (as in ``Estimator``); ONNX Runtime on the CPU only.
+    """
     from so3pose.data.dataset import make_sample
     from so3pose.estimator import Estimator
     from so3pose.geometry import fit_rigid
@@ -214,7 +233,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
 
     frame, obj_ids, keypoints, model_points = make_scene()
     torch.manual_seed(0)
-    model = build_model(name, n_objects=len(obj_ids)).eval()
+    model = build_model(name, n_objects=len(obj_ids)).eval().to(DEVICE)
     cfg = model.cfg
     n_points = 1024 if quick else cfg.n_points
     H, W = frame.depth.shape
@@ -229,6 +248,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         model_points,
         n_points=n_points,
         image_scale=image_scale,
+        device=DEVICE,
     )
     rgb, depth, K = frame.rgb, frame.depth, frame.K
     # Outputs of a trained network (see the module docstring), for voting / fitting / ICP.
@@ -294,6 +314,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         times["heads"] = timed(stage_heads, repeats)
         if cfg.strict_kp_head:
             w_head = torch.randn(1, cfg.n_keypoints, f_equi.shape[1], f_equi.shape[-1])
+            w_head = w_head.to(DEVICE)
             pairs.append(
                 (
                     "strict offset head sum_c w v: einsum -> broadcast product + sum",
@@ -305,6 +326,14 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
                 )
             )
         times["network (torch)"] = timed(lambda: model(batch), repeats)
+        if DEVICE.type == "cuda":  # what training's autocast does, for comparison
+            amp = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+
+            def net_amp():
+                with torch.autocast("cuda", dtype=amp):
+                    model(batch)
+
+            times["network (torch, AMP)"] = timed(net_amp, repeats)
         # E2I invariant coordinates on the real F_equi and frame T of this frame
         if model.e2i is not None:
             t_frame = model.e2i.frame(f_equi)
@@ -362,15 +391,15 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
             *compare(vote_fit_per_class, vote_fit, repeats * 3),
         )
     )
-    model_kp = torch.from_numpy(np.stack([kp_model[c] for c in sorted(kp_model)]))
+    model_kp = torch.from_numpy(np.stack([kp_model[c] for c in sorted(kp_model)])).to(DEVICE)
     voted = model_kp.clone() + 0.001
     times["fitting"] = timed(lambda: fit_rigid(model_kp, voted), repeats * 3)
     f_med = {k: med(times["fitting"], k) for k in ("wall", "cpu")}
     times["voting"] = {k: [t - f_med[k] for t in times["voting+fitting"][k]] for k in f_med}
-    labels = outs["labels"].numpy()
+    labels = outs["labels"].cpu().numpy()
+    points_np = outs["points"].cpu().numpy()
     obs = {
-        h.obj_id: outs["points"].numpy()[labels == obj_ids.index(h.obj_id) + 1].astype(np.float64)
-        for h in hyps
+        h.obj_id: points_np[labels == obj_ids.index(h.obj_id) + 1].astype(np.float64) for h in hyps
     }
 
     def run_icp():
@@ -387,7 +416,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         return poses_from_outputs(kp_model=kp_model, cls_to_obj=cls_to_obj, **outs)
 
     times["end to end (torch)"] = timed(lambda: end_to_end(model), repeats)
-    if "onnx" in backends:
+    if "onnx" in backends and DEVICE.type == "cpu":
         from so3pose.runtime_onnx import OnnxNetwork
 
         net = OnnxNetwork(model=model, threads=torch.get_num_threads())
@@ -427,7 +456,16 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         "times": times,
         "pairs": pairs,
         "peak_mb": rss_mb(),
+        "device": str(DEVICE),
+        "peak_gpu_mb": peak_gpu_mb(),
     }
+
+
+def peak_gpu_mb() -> float:
+    """Peak CUDA memory allocated by this process, MB (NaN on the CPU)."""
+    if DEVICE.type != "cuda":
+        return float("nan")
+    return torch.cuda.max_memory_allocated(DEVICE) / 2**20
 
 
 def _pose_errors(hyps, frame) -> tuple[float, float]:
@@ -447,7 +485,7 @@ def train_child(name: str, batch_size: int, repeats: int, quick: bool) -> dict:
 
     frame, obj_ids, keypoints, _ = make_scene()
     torch.manual_seed(0)
-    model = build_model(name, n_objects=len(obj_ids)).train()
+    model = build_model(name, n_objects=len(obj_ids)).train().to(DEVICE)
     cfg = model.cfg
     n_points = 1024 if quick else cfg.n_points
     image_scale = cfg.image_size[1] / frame.depth.shape[1]
@@ -460,6 +498,7 @@ def train_child(name: str, batch_size: int, repeats: int, quick: bool) -> dict:
 
     t_prep = timed(prepare, repeats, warmup=0)
     batch = collate([prepare() for _ in range(batch_size)])
+    batch = {k: v.to(DEVICE) if torch.is_tensor(v) else v for k, v in batch.items()}
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
     base = rss_mb()
 
@@ -479,6 +518,8 @@ def train_child(name: str, batch_size: int, repeats: int, quick: bool) -> dict:
         "step": t_step,
         "peak_mb": rss_mb(),
         "base_mb": base,
+        "device": str(DEVICE),
+        "peak_gpu_mb": peak_gpu_mb(),
     }
 
 
@@ -559,6 +600,7 @@ LATENCY_ROWS = (
     *STAGES,
     ("knn", "  of which kNN (cKDTree, once)"),
     ("network (torch)", "network, torch eager (forward)"),
+    ("network (torch, AMP)", "network, torch eager + autocast"),
     ("network (onnx)", "network, ONNX Runtime"),
     ("end to end (torch)", "end to end, torch (no ICP)"),
     ("end to end (onnx)", "end to end, ONNX Runtime (no ICP)"),
@@ -567,7 +609,8 @@ LATENCY_ROWS = (
 
 def print_latency(results: list[dict]) -> None:
     w = 34
-    print("\n## Per-frame latency, 640x480 frame, 5 objects")
+    device = results[0].get("device", "cpu") if results else "cpu"
+    print(f"\n## Per-frame latency, 640x480 frame, 5 objects, network on {device}")
     print("ms: wall median [min-max] | process CPU median (both threads)")
     head = f"{'stage':<36}" + "".join(f"{r['name']:>{w}}" for r in results)
     print(head)
@@ -590,6 +633,9 @@ def print_latency(results: list[dict]) -> None:
         f"{'peak RSS of the process (MB)':<36}"
         + "".join(f"{r['peak_mb']:>{w}.0f}" for r in results)
     )
+    if device.startswith("cuda"):
+        gpu = "".join(f"{r['peak_gpu_mb']:>{w}.0f}" for r in results)
+        print(f"{'peak CUDA memory allocated (MB)':<36}" + gpu)
     print("voting = (voting + fitting) - median fitting time, both on the same outputs.")
     print("\n## Optimisations: before -> after, measured in this run (wall ms | CPU ms)")
     for r in results:
@@ -602,7 +648,8 @@ def print_latency(results: list[dict]) -> None:
 
 
 def print_train(results: list[dict]) -> None:
-    print("\n## Training on the CPU (one step: forward, losses incl. SO3, backward, Adam)")
+    device = results[0].get("device", "cpu") if results else "cpu"
+    print(f"\n## Training on {device} (one step: forward, losses incl. SO3, backward, Adam)")
     head = (
         f"{'model':<8}{'batch':>6}{'points':>8}{'RGB':>9}{'step ms wall [min-max] | CPU':>34}"
         f"{'samples/s':>11}{'prep ms/sample':>16}{'peak RSS MB':>13}"
@@ -676,9 +723,22 @@ def main(argv: list[str] | None = None) -> int:
         "active on an idle machine, passive once the load reaches half the cores, where "
         "spinning OpenMP workers made torch 10-30x slower)",
     )
+    ap.add_argument(
+        "--device",
+        default="cpu",
+        choices=("cpu", "cuda"),
+        help="where the network runs in the latency and training sections (default cpu; cuda: "
+        "the ONNX rows are left out, ONNX Runtime runs on the CPU here)",
+    )
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    global DEVICE
+    if args.device == "cuda" and not torch.cuda.is_available():
+        from so3pose.errors import So3poseError
+
+        raise So3poseError("--device cuda: no CUDA device is available")
+    DEVICE = torch.device(args.device)
     repeats = args.repeats or (2 if args.quick else 5)
     if args.child:
         kind, name = args.child[0], args.child[1]
@@ -698,7 +758,10 @@ def main(argv: list[str] | None = None) -> int:
         policy = args.omp_wait_policy.upper()
         os.environ["OMP_WAIT_POLICY"] = default_wait_policy() if policy == "AUTO" else policy
     backends, onnx_note = resolve_backends(args.backends)
-    common = ["--threads", str(args.threads), "--repeats", str(repeats)]
+    if args.device == "cuda" and "onnx" in backends:
+        backends.remove("onnx")
+        onnx_note = "ONNX Runtime rows: not run with --device cuda (ONNX Runtime runs on the CPU)"
+    common = ["--threads", str(args.threads), "--repeats", str(repeats), "--device", args.device]
     common += ["--quick"] if args.quick else []
     load0 = os.getloadavg()[0]
     print(
@@ -707,7 +770,9 @@ def main(argv: list[str] | None = None) -> int:
         f"load average {load0:.1f} at start, OMP_WAIT_POLICY "
         f"{os.environ.get('OMP_WAIT_POLICY', 'unset')}"
     )
-    if not torch.cuda.is_available():
+    if args.device == "cuda":
+        print(f"CUDA: {torch.cuda.get_device_name(DEVICE)}")
+    elif not torch.cuda.is_available():
         print("CUDA: not run (no GPU on this machine)")
     if onnx_note:
         print(onnx_note)

@@ -27,6 +27,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--skip", nargs="*", default=[], choices=("latency", "train", "ratios"), help="sections"
     )
+    parser.add_argument(
+        "--device",
+        default="cpu",
+        choices=("cpu", "cuda"),
+        help="where the network runs (default cpu; cuda leaves the ONNX rows out)",
+    )
     parser.add_argument("--json", default=None, metavar="FILE", help="also write the raw figures")
     parser.add_argument(
         "--omp-wait-policy",
@@ -48,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     argv += ["--repeats", str(args.repeats)] if args.repeats else []
     argv += ["--skip", *args.skip] if args.skip else []
     argv += ["--json", args.json] if args.json else []
-    argv += ["--omp-wait-policy", args.omp_wait_policy]
+    argv += ["--omp-wait-policy", args.omp_wait_policy, "--device", args.device]
     spec = importlib.util.spec_from_file_location("so3pose_benchmarks_run", SCRIPT)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
