@@ -145,7 +145,8 @@ def run(args: argparse.Namespace) -> int:
     model, name = _model_to_evaluate(args, data_dir, out)
     eval_dir = out / "eval" / name
     print(f"evaluating {model} on the test split: network, + ICP, + model-based search")
-    reports = demo.evaluate_modes(model, data_dir, eval_dir, args.device, args.overlays)
+    reports = demo.evaluate_modes(model, data_dir, eval_dir, args.device, args.overlays,
+                                  names=DEMO_NAMES)  # fmt: skip
     sym = scoring.symmetric_ids_of(data_dir)
     print()
     print(demo.format_demo_table(reports, sym, DEMO_NAMES))
@@ -155,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"accuracy plots:     {eval_dir}/{{no_icp,icp,search}}/accuracy.png")
     if args.overlays:
         print(f"overlays:           {eval_dir / 'no_icp' / 'overlays'}/ "
-              "(ground truth left, estimate right)")  # fmt: skip
+              "(ground truth left, network estimate right, object names below)")  # fmt: skip
     print(f"score reports:      {eval_dir}/{{no_icp,icp,search}}/report.json "
           f"(BOP19 MSSD/MSPD recalls too)")  # fmt: skip
     print(f"demo finished in {time.perf_counter() - t0:.0f} s")

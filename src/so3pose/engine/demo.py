@@ -202,14 +202,17 @@ def evaluate_modes(
     split: str = "test",
     modes: tuple[str, ...] = MODES,
     points: int | None = None,
+    names: dict[int, str] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """``so3pose evaluate`` of each mode (see :data:`MODES`) in one pass over the split.
 
     ``points``: points sampled per frame (``None``: as the checkpoint was trained).
 
     The per-object tables ``evaluate`` prints go to ``<out>/<mode>/evaluate.log`` (progress bars
-    stay on stderr); overlays are drawn for the first mode. Returns ``{mode: report}`` (DESIGN
-    §6 report dicts).
+    stay on stderr). Overlays of the first mode's estimates go to ``<out>/<mode>/overlays/``:
+    ground truth and estimate side by side, each at least 640x480 (the renders enlarged), with
+    the objects' ``names`` in a legend (``so3pose.viz.compare_overlay``). Returns
+    ``{mode: report}`` (DESIGN §6 report dicts).
     """
     from so3pose.config import EvalConfig
     from so3pose.engine.evaluate import evaluate_modes as run_modes
@@ -218,14 +221,29 @@ def evaluate_modes(
     if unknown:
         raise So3poseError(f"unknown evaluation modes {unknown}; choose from {list(MODES)}")
     cfg = EvalConfig(run=str(checkpoint), dataset=str(data_dir), out=str(out_dir), split=split,
-                     device=device, n_overlays=n_overlays, points=points)  # fmt: skip
+                     device=device, n_overlays=0, points=points)  # fmt: skip
     flags = {m: {"icp": m == "icp", "search": m == "search"} for m in modes}
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         reports = run_modes(cfg, flags)
     for mode in modes:
         (out_dir / mode / "evaluate.log").write_text(buf.getvalue())
+    if n_overlays > 0 and modes:
+        _write_overlays(checkpoint, data_dir, split, out_dir / modes[0], n_overlays, names)
     return reports
+
+
+def _write_overlays(checkpoint, data_dir, split, mode_dir: Path, n: int, names) -> None:
+    """Overlays of a mode's results CSV on the first ``n`` images (``viz``)."""
+    from so3pose.data import bop
+    from so3pose.estimator import Estimator
+    from so3pose.viz import overlays_from_results
+
+    csv = next(Path(mode_dir).glob("*.csv"))
+    model_points = Estimator.from_checkpoint(checkpoint, device="cpu").model_points
+    title = f"estimate: {MODE_TITLES.get(Path(mode_dir).name, Path(mode_dir).name)}"
+    overlays_from_results(data_dir, split, bop.read_results_csv(csv), model_points,
+                          Path(mode_dir) / "overlays", n, names, title)  # fmt: skip
 
 
 def format_demo_table(
