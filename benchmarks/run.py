@@ -12,7 +12,8 @@ One command (``python benchmarks/run.py`` or ``so3pose bench``) prints, on the C
    ground-truth labels and offsets with 5 mm Gaussian noise and 20 % of the points voting
    uniformly at random within 0.3 m. Backends: ``torch`` (eager, under ``inference_mode``) and
    ``onnx`` (ONNX Runtime, ``so3pose.runtime_onnx``; the kNN graph is computed outside the
-   graph by cKDTree in both). The ``small`` model sees the RGB image at its configured size
+   graph by cKDTree in both; left out with a one-line note when onnx / onnxruntime are not
+   installed). The ``small`` model sees the RGB image at its configured size
    (240x320, ``image_scale`` 0.5) and samples 2048 points; ``paper`` 480x640 and 12800 points.
 2. **Training throughput** (samples/s) of a full step (forward, losses incl. the SO3 loss,
    backward, Adam) on batches of real samples of rendered frames (batch 4 for ``small``,
@@ -54,6 +55,10 @@ if str(BENCH_DIR) not in sys.path:
     sys.path.insert(0, str(BENCH_DIR))
 
 SECTIONS = ("latency", "train", "ratios")
+BACKENDS = ("torch", "onnx")
+ONNX_PACKAGES = ("onnx", "onnxruntime")
+ONNX_INSTALL = 'pip install -e ".[export]"'
+
 STAGES = (
     ("sampling", "point sampling + normals"),
     ("rgb", "2D encoder (at the sampled pixels)"),
@@ -66,14 +71,27 @@ STAGES = (
 
 
 # -- timing helpers ------------------------------------------------------------------------------
+DEVICE = torch.device("cpu")
+"""Where the measured network runs (``--device``); set by the child processes."""
+
+
+def sync() -> None:
+    """Wait for the queued CUDA work (kernels run asynchronously), so the clock sees it."""
+    if DEVICE.type == "cuda":
+        torch.cuda.synchronize(DEVICE)
+
+
 def timed(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict[str, list[float]]:
-    """Wall-clock and process CPU seconds (all threads) of ``repeats`` calls after ``warmup``."""
+    """Wall-clock and process CPU seconds (all threads) of ``repeats`` calls after ``warmup``
+    (CUDA synchronised before each clock reading)."""
     for _ in range(warmup):
         fn()
     wall, cpu = [], []
     for _ in range(repeats):
+        sync()
         c0, t0 = time.process_time(), time.perf_counter()
         fn()
+        sync()
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
     return {"wall": wall, "cpu": cpu}
@@ -158,7 +176,8 @@ def make_scene(seed: int = 0, height: int = 480, width: int = 640, n_objects: in
 
 
 def noisy_outputs(sample: dict, rng: np.random.Generator, noise=0.005, bad=0.2) -> dict:
-    """Outputs of a 'trained' network for voting: GT labels/offsets + noise + bad voters."""
+    """Outputs of a 'trained' network for voting: GT labels/offsets + noise + bad voters
+    (on :data:`DEVICE`, where the network's outputs would be)."""
     kp = sample["kp_ofst"].double().numpy()
     ctr = sample["ctr_ofst"].double().numpy()
     ofst = np.concatenate([kp, ctr])
@@ -167,12 +186,13 @@ def noisy_outputs(sample: dict, rng: np.random.Generator, noise=0.005, bad=0.2) 
     is_bad = rng.random(n) < bad
     ofst[:, is_bad] += rng.uniform(-0.3, 0.3, (ofst.shape[0], int(is_bad.sum()), 3))
     ofst_t = torch.from_numpy(ofst.astype(np.float32))
-    return {
+    out = {
         "points": sample["points"],
         "labels": sample["labels"],
         "kp_ofst": ofst_t[:-1],
         "ctr_ofst": ofst_t[-1:],
     }
+    return {k: v.to(DEVICE) for k, v in out.items()}
 
 
 # -- 1. per-frame latency ------------------------------------------------------------------------
@@ -197,7 +217,11 @@ def _e2i_elementwise(f: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
 
 
 def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> dict:
-    """Stage times of one model on the benchmark frame and before/after pairs (fresh process)."""
+    """Stage times of one model on the benchmark frame and before/after pairs (fresh process).
+
+    The network, its inputs and the voting run on :data:`DEVICE`; point sampling, the kNN
+    reference pairs and ICP on the CPU (as in ``Estimator``); ONNX Runtime on the CPU only.
+    """
     from so3pose.data.dataset import make_sample
     from so3pose.estimator import Estimator
     from so3pose.geometry import fit_rigid
@@ -209,7 +233,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
 
     frame, obj_ids, keypoints, model_points = make_scene()
     torch.manual_seed(0)
-    model = build_model(name, n_objects=len(obj_ids)).eval()
+    model = build_model(name, n_objects=len(obj_ids)).eval().to(DEVICE)
     cfg = model.cfg
     n_points = 1024 if quick else cfg.n_points
     H, W = frame.depth.shape
@@ -224,6 +248,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         model_points,
         n_points=n_points,
         image_scale=image_scale,
+        device=DEVICE,
     )
     rgb, depth, K = frame.rgb, frame.depth, frame.K
     # Outputs of a trained network (see the module docstring), for voting / fitting / ICP.
@@ -289,6 +314,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         times["heads"] = timed(stage_heads, repeats)
         if cfg.strict_kp_head:
             w_head = torch.randn(1, cfg.n_keypoints, f_equi.shape[1], f_equi.shape[-1])
+            w_head = w_head.to(DEVICE)
             pairs.append(
                 (
                     "strict offset head sum_c w v: einsum -> broadcast product + sum",
@@ -300,6 +326,14 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
                 )
             )
         times["network (torch)"] = timed(lambda: model(batch), repeats)
+        if DEVICE.type == "cuda":  # what training's autocast does, for comparison
+            amp = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+
+            def net_amp():
+                with torch.autocast("cuda", dtype=amp):
+                    model(batch)
+
+            times["network (torch, AMP)"] = timed(net_amp, repeats)
         # E2I invariant coordinates on the real F_equi and frame T of this frame
         if model.e2i is not None:
             t_frame = model.e2i.frame(f_equi)
@@ -357,15 +391,15 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
             *compare(vote_fit_per_class, vote_fit, repeats * 3),
         )
     )
-    model_kp = torch.from_numpy(np.stack([kp_model[c] for c in sorted(kp_model)]))
+    model_kp = torch.from_numpy(np.stack([kp_model[c] for c in sorted(kp_model)])).to(DEVICE)
     voted = model_kp.clone() + 0.001
     times["fitting"] = timed(lambda: fit_rigid(model_kp, voted), repeats * 3)
     f_med = {k: med(times["fitting"], k) for k in ("wall", "cpu")}
     times["voting"] = {k: [t - f_med[k] for t in times["voting+fitting"][k]] for k in f_med}
-    labels = outs["labels"].numpy()
+    labels = outs["labels"].cpu().numpy()
+    points_np = outs["points"].cpu().numpy()
     obs = {
-        h.obj_id: outs["points"].numpy()[labels == obj_ids.index(h.obj_id) + 1].astype(np.float64)
-        for h in hyps
+        h.obj_id: points_np[labels == obj_ids.index(h.obj_id) + 1].astype(np.float64) for h in hyps
     }
 
     def run_icp():
@@ -382,7 +416,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         return poses_from_outputs(kp_model=kp_model, cls_to_obj=cls_to_obj, **outs)
 
     times["end to end (torch)"] = timed(lambda: end_to_end(model), repeats)
-    if "onnx" in backends:
+    if "onnx" in backends and DEVICE.type == "cpu":
         from so3pose.runtime_onnx import OnnxNetwork
 
         net = OnnxNetwork(model=model, threads=torch.get_num_threads())
@@ -422,7 +456,16 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         "times": times,
         "pairs": pairs,
         "peak_mb": rss_mb(),
+        "device": str(DEVICE),
+        "peak_gpu_mb": peak_gpu_mb(),
     }
+
+
+def peak_gpu_mb() -> float:
+    """Peak CUDA memory allocated by this process, MB (NaN on the CPU)."""
+    if DEVICE.type != "cuda":
+        return float("nan")
+    return torch.cuda.max_memory_allocated(DEVICE) / 2**20
 
 
 def _pose_errors(hyps, frame) -> tuple[float, float]:
@@ -442,7 +485,7 @@ def train_child(name: str, batch_size: int, repeats: int, quick: bool) -> dict:
 
     frame, obj_ids, keypoints, _ = make_scene()
     torch.manual_seed(0)
-    model = build_model(name, n_objects=len(obj_ids)).train()
+    model = build_model(name, n_objects=len(obj_ids)).train().to(DEVICE)
     cfg = model.cfg
     n_points = 1024 if quick else cfg.n_points
     image_scale = cfg.image_size[1] / frame.depth.shape[1]
@@ -455,6 +498,7 @@ def train_child(name: str, batch_size: int, repeats: int, quick: bool) -> dict:
 
     t_prep = timed(prepare, repeats, warmup=0)
     batch = collate([prepare() for _ in range(batch_size)])
+    batch = {k: v.to(DEVICE) if torch.is_tensor(v) else v for k, v in batch.items()}
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
     base = rss_mb()
 
@@ -474,6 +518,8 @@ def train_child(name: str, batch_size: int, repeats: int, quick: bool) -> dict:
         "step": t_step,
         "peak_mb": rss_mb(),
         "base_mb": base,
+        "device": str(DEVICE),
+        "peak_gpu_mb": peak_gpu_mb(),
     }
 
 
@@ -507,19 +553,26 @@ def ratios(quick: bool, repeats: int) -> list[tuple[str, str]]:
         )
     )
 
-    from sklearn.cluster import MeanShift
-
     votes = bench_voting.votes_2000(np.random.default_rng(0))
     v32 = torch.tensor(votes, dtype=torch.float32)
-    t_sk = timed(lambda: MeanShift(bandwidth=0.04).fit(votes), 1 if quick else 3, warmup=0)
     t_ms = timed(lambda: mean_shift(v32), repeats * 3)
-    rows.append(
-        (
-            "mean shift vs sklearn MeanShift (2000 votes)",
-            f"{med(t_sk) / med(t_ms):.0f}x wall, {med(t_sk, 'cpu') / med(t_ms, 'cpu'):.0f}x CPU "
-            f"(so3pose {med(t_ms) * 1e3:.1f} ms, sklearn {med(t_sk) * 1e3:.0f} ms)",
+    label = "mean shift vs sklearn MeanShift (2000 votes)"
+    try:
+        from sklearn.cluster import MeanShift
+    except ImportError:  # a test dependency, not one of the package's
+        rows.append(
+            (label, f"not run (scikit-learn not installed; so3pose {med(t_ms) * 1e3:.1f} ms)")
         )
-    )
+    else:
+        t_sk = timed(lambda: MeanShift(bandwidth=0.04).fit(votes), 1 if quick else 3, warmup=0)
+        rows.append(
+            (
+                label,
+                f"{med(t_sk) / med(t_ms):.0f}x wall, "
+                f"{med(t_sk, 'cpu') / med(t_ms, 'cpu'):.0f}x CPU "
+                f"(so3pose {med(t_ms) * 1e3:.1f} ms, sklearn {med(t_sk) * 1e3:.0f} ms)",
+            )
+        )
 
     sizes = (1600, 3200) if quick else (3200, 6400, 12800)
     for task in ("kdtree", "forward"):
@@ -547,6 +600,7 @@ LATENCY_ROWS = (
     *STAGES,
     ("knn", "  of which kNN (cKDTree, once)"),
     ("network (torch)", "network, torch eager (forward)"),
+    ("network (torch, AMP)", "network, torch eager + autocast"),
     ("network (onnx)", "network, ONNX Runtime"),
     ("end to end (torch)", "end to end, torch (no ICP)"),
     ("end to end (onnx)", "end to end, ONNX Runtime (no ICP)"),
@@ -555,7 +609,8 @@ LATENCY_ROWS = (
 
 def print_latency(results: list[dict]) -> None:
     w = 34
-    print("\n## Per-frame latency, 640x480 frame, 5 objects")
+    device = results[0].get("device", "cpu") if results else "cpu"
+    print(f"\n## Per-frame latency, 640x480 frame, 5 objects, network on {device}")
     print("ms: wall median [min-max] | process CPU median (both threads)")
     head = f"{'stage':<36}" + "".join(f"{r['name']:>{w}}" for r in results)
     print(head)
@@ -571,12 +626,16 @@ def print_latency(results: list[dict]) -> None:
     print(f"{'poses, max error (noisy GT votes)':<36}" + "".join(f"{e:>{w}}" for e in errs))
     flops = [f"{r['gflops']:.1f}" for r in results]
     print(f"{'network GFLOP per frame (matmul/conv)':<36}" + "".join(f"{f:>{w}}" for f in flops))
-    diffs = [f"{r['onnx_max_abs_diff']:.1e}" for r in results]
-    print(f"{'max |ONNX - torch| output':<36}" + "".join(f"{d:>{w}}" for d in diffs))
+    if any("network (onnx)" in r["times"] for r in results):
+        diffs = [f"{r['onnx_max_abs_diff']:.1e}" for r in results]
+        print(f"{'max |ONNX - torch| output':<36}" + "".join(f"{d:>{w}}" for d in diffs))
     print(
         f"{'peak RSS of the process (MB)':<36}"
         + "".join(f"{r['peak_mb']:>{w}.0f}" for r in results)
     )
+    if device.startswith("cuda"):
+        gpu = "".join(f"{r['peak_gpu_mb']:>{w}.0f}" for r in results)
+        print(f"{'peak CUDA memory allocated (MB)':<36}" + gpu)
     print("voting = (voting + fitting) - median fitting time, both on the same outputs.")
     print("\n## Optimisations: before -> after, measured in this run (wall ms | CPU ms)")
     for r in results:
@@ -589,7 +648,8 @@ def print_latency(results: list[dict]) -> None:
 
 
 def print_train(results: list[dict]) -> None:
-    print("\n## Training on the CPU (one step: forward, losses incl. SO3, backward, Adam)")
+    device = results[0].get("device", "cpu") if results else "cpu"
+    print(f"\n## Training on {device} (one step: forward, losses incl. SO3, backward, Adam)")
     head = (
         f"{'model':<8}{'batch':>6}{'points':>8}{'RGB':>9}{'step ms wall [min-max] | CPU':>34}"
         f"{'samples/s':>11}{'prep ms/sample':>16}{'peak RSS MB':>13}"
@@ -605,13 +665,54 @@ def print_train(results: list[dict]) -> None:
         )
 
 
+def missing_packages(names: tuple[str, ...]) -> list[str]:
+    """The packages of ``names`` that cannot be imported."""
+    import importlib
+
+    out = []
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            out.append(name)
+    return out
+
+
+def resolve_backends(requested: list[str] | None) -> tuple[list[str], str | None]:
+    """The latency table's backends and a one-line note when the ONNX rows are left out.
+
+    ``requested`` None (the default): torch, and onnx when onnx and onnxruntime import. An
+    explicit ``onnx`` without them is a :class:`So3poseError` naming the install command.
+    """
+    from so3pose.errors import So3poseError
+
+    backends = list(requested or BACKENDS)
+    if "onnx" not in backends:
+        return backends, None
+    absent = missing_packages(ONNX_PACKAGES)
+    if not absent:
+        return backends, None
+    names = " and ".join(absent)
+    if requested is not None:
+        raise So3poseError(f"--backends onnx needs {names}, not installed here: {ONNX_INSTALL}")
+    backends.remove("onnx")
+    return backends, f"ONNX Runtime rows: not run ({names} not installed; {ONNX_INSTALL} adds them)"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="CI-size run (small inputs, 2 repeats)")
     ap.add_argument("--models", nargs="+", default=["small", "paper"], metavar="NAME")
     ap.add_argument("--repeats", type=int, default=None, help="runs per figure (default 5)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
-    ap.add_argument("--backends", nargs="+", default=["torch", "onnx"], choices=("torch", "onnx"))
+    ap.add_argument(
+        "--backends",
+        nargs="+",
+        default=None,
+        choices=BACKENDS,
+        help="network runtimes of the latency table (default: torch, and onnx when onnx and "
+        "onnxruntime are installed)",
+    )
     ap.add_argument("--skip", nargs="*", default=[], choices=SECTIONS, help="sections to skip")
     ap.add_argument("--json", default=None, metavar="FILE", help="also write the raw figures")
     ap.add_argument(
@@ -622,14 +723,27 @@ def main(argv: list[str] | None = None) -> int:
         "active on an idle machine, passive once the load reaches half the cores, where "
         "spinning OpenMP workers made torch 10-30x slower)",
     )
+    ap.add_argument(
+        "--device",
+        default="cpu",
+        choices=("cpu", "cuda"),
+        help="where the network runs in the latency and training sections (default cpu; cuda: "
+        "the ONNX rows are left out, ONNX Runtime runs on the CPU here)",
+    )
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    global DEVICE
+    if args.device == "cuda" and not torch.cuda.is_available():
+        from so3pose.errors import So3poseError
+
+        raise So3poseError("--device cuda: no CUDA device is available")
+    DEVICE = torch.device(args.device)
     repeats = args.repeats or (2 if args.quick else 5)
     if args.child:
         kind, name = args.child[0], args.child[1]
         if kind == "latency":
-            res = latency_child(name, repeats, args.quick, args.backends)
+            res = latency_child(name, repeats, args.quick, args.backends or ["torch"])
         elif kind == "ratios":
             res = {"rows": ratios(args.quick, repeats)}
         else:
@@ -643,7 +757,11 @@ def main(argv: list[str] | None = None) -> int:
 
         policy = args.omp_wait_policy.upper()
         os.environ["OMP_WAIT_POLICY"] = default_wait_policy() if policy == "AUTO" else policy
-    common = ["--threads", str(args.threads), "--repeats", str(repeats)]
+    backends, onnx_note = resolve_backends(args.backends)
+    if args.device == "cuda" and "onnx" in backends:
+        backends.remove("onnx")
+        onnx_note = "ONNX Runtime rows: not run with --device cuda (ONNX Runtime runs on the CPU)"
+    common = ["--threads", str(args.threads), "--repeats", str(repeats), "--device", args.device]
     common += ["--quick"] if args.quick else []
     load0 = os.getloadavg()[0]
     print(
@@ -652,11 +770,15 @@ def main(argv: list[str] | None = None) -> int:
         f"load average {load0:.1f} at start, OMP_WAIT_POLICY "
         f"{os.environ.get('OMP_WAIT_POLICY', 'unset')}"
     )
-    if not torch.cuda.is_available():
+    if args.device == "cuda":
+        print(f"CUDA: {torch.cuda.get_device_name(DEVICE)}")
+    elif not torch.cuda.is_available():
         print("CUDA: not run (no GPU on this machine)")
-    raw: dict[str, object] = {"argv": sys.argv[1:], "load_start": load0}
+    if onnx_note:
+        print(onnx_note)
+    raw: dict[str, object] = {"argv": sys.argv[1:], "load_start": load0, "backends": backends}
     if "latency" not in args.skip:
-        lat = [child(["latency", n, *common, "--backends", *args.backends]) for n in args.models]
+        lat = [child(["latency", n, *common, "--backends", *backends]) for n in args.models]
         raw["latency"] = lat
         print_latency(lat)
     if "train" not in args.skip:
@@ -677,4 +799,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from so3pose.errors import So3poseError
+
+    try:
+        raise SystemExit(main())
+    except So3poseError as e:
+        print(f"benchmarks/run.py: error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None

@@ -17,10 +17,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=None, help="runs per figure (default 5)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     parser.add_argument(
-        "--backends", nargs="+", default=["torch", "onnx"], choices=("torch", "onnx")
+        "--backends",
+        nargs="+",
+        default=None,
+        choices=("torch", "onnx"),
+        help="network runtimes of the latency table (default: torch, and onnx when onnx and "
+        "onnxruntime are installed)",
     )
     parser.add_argument(
         "--skip", nargs="*", default=[], choices=("latency", "train", "ratios"), help="sections"
+    )
+    parser.add_argument(
+        "--device",
+        default="cpu",
+        choices=("cpu", "cuda"),
+        help="where the network runs (default cpu; cuda leaves the ONNX rows out)",
     )
     parser.add_argument("--json", default=None, metavar="FILE", help="also write the raw figures")
     parser.add_argument(
@@ -38,12 +49,12 @@ def run(args: argparse.Namespace) -> int:
             f"so3pose bench runs {SCRIPT}, which is missing: run it from a source checkout"
         )
     argv = ["--models", *args.models, "--threads", str(args.threads)]
-    argv += ["--backends", *args.backends]
+    argv += ["--backends", *args.backends] if args.backends else []
     argv += ["--quick"] if args.quick else []
     argv += ["--repeats", str(args.repeats)] if args.repeats else []
     argv += ["--skip", *args.skip] if args.skip else []
     argv += ["--json", args.json] if args.json else []
-    argv += ["--omp-wait-policy", args.omp_wait_policy]
+    argv += ["--omp-wait-policy", args.omp_wait_policy, "--device", args.device]
     spec = importlib.util.spec_from_file_location("so3pose_benchmarks_run", SCRIPT)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
