@@ -85,8 +85,13 @@ class Estimator:
         self.symmetric_ids = [int(i) for i in symmetric_ids]
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str = "auto") -> "Estimator":
+    def from_checkpoint(
+        cls, path: str | Path, device: str = "auto", stage2: bool = True
+    ) -> "Estimator":
         """Load from a run folder (``checkpoints/best.pt``, else ``last.pt``) or a ``.pt`` file.
+
+        With ``stage2``, the crop stage beside it is attached when there is one
+        (:func:`so3pose.stage2.stage2_file`: ``<run>/stage2.pt`` or ``<name>.stage2.pt``).
 
         Raises:
             So3poseError: missing, corrupt or foreign checkpoint; weights not fitting the config.
@@ -104,7 +109,7 @@ class Estimator:
         load_model_state(model, ckpt, str(file))
         train_cfg = ckpt.get("train_config") or {}
         n_points = train_cfg.get("n_points") or ckpt["model_config"].get("n_points") or 1024
-        return cls(
+        est = cls(
             model,
             ckpt["obj_ids"],
             {int(k): v.double().numpy() for k, v in ckpt["keypoints"].items()},
@@ -118,6 +123,13 @@ class Estimator:
             diameters={int(k): float(v) for k, v in ckpt.get("diameters", {}).items()},
             symmetric_ids=ckpt.get("symmetric_ids", []),
         )
+        if stage2:
+            from so3pose.stage2 import load_crop_stage, stage2_file
+
+            extra = stage2_file(path, file)
+            if extra is not None:
+                est.stage2 = load_crop_stage(extra, est.obj_ids).to(est.device)
+        return est
 
     def frame_batch(
         self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, with_depth: bool = False

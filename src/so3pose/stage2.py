@@ -40,7 +40,7 @@ from scipy.spatial import cKDTree
 from so3pose.errors import So3poseError
 from so3pose.geometry import backproject_pixels, fit_rigid, normals_at_pixels
 
-__all__ = ["MIN_CROP_POINTS", "CropStage", "load_crop_stage", "save_crop_stage"]
+__all__ = ["MIN_CROP_POINTS", "CropStage", "load_crop_stage", "save_crop_stage", "stage2_file"]
 
 MIN_CROP_POINTS = 30
 """Fewest object pixels with depth for a crop (fewer: stage 1's offsets are kept)."""
@@ -82,6 +82,10 @@ class CropStage:
         self.radius_margin = float(radius_margin)
         self.max_link = float(max_link)
         self.seed = int(seed)
+        self.n_crops = 0
+        """Objects re-predicted from a crop so far."""
+        self.n_skipped = 0
+        """Objects left with stage 1's votes (fewer than ``MIN_CROP_POINTS`` pixels) so far."""
 
     def to(self, device: torch.device) -> "CropStage":
         self.net = self.net.to(device)
@@ -192,7 +196,9 @@ class CropStage:
                 pix = self.object_pixels(depth, K, points, labels, int(c),
                                          centre_1[0].numpy(), radius)  # fmt: skip
                 if len(pix) < MIN_CROP_POINTS:
+                    self.n_skipped += 1
                     continue
+                self.n_crops += 1
                 q, nrm, col, p_cam, centre = self._crop(depth, K, rgb, image_scale, pix, rng)
                 as_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)[None]  # noqa: E731
                 cls = torch.tensor([self.obj_ids.index(obj)], device=device)
@@ -208,6 +214,18 @@ class CropStage:
                 ctr_ofst[b, 0, idx] = new_t[-1]
         out["kp_ofst"], out["ctr_ofst"] = kp_ofst, ctr_ofst
         return out
+
+
+def stage2_file(run: str | Path, checkpoint: Path) -> Path | None:
+    """The crop stage that goes with a stage-1 checkpoint, or None.
+
+    ``<run>/stage2.pt`` for a run folder; ``<name>.stage2.pt`` beside a checkpoint file
+    ``<name>.pt`` (the shipped ``demo_small.pt`` has ``demo_small.stage2.pt``).
+    """
+    run = Path(run)
+    candidates = [run / "stage2.pt"] if run.is_dir() else []
+    candidates.append(checkpoint.with_name(checkpoint.stem + ".stage2.pt"))
+    return next((c for c in candidates if c.is_file()), None)
 
 
 def save_crop_stage(path: str | Path, stage: CropStage) -> None:

@@ -1,0 +1,159 @@
+"""Tests of so3pose.stage2: object pixels, crops, votes written back, checkpoints."""
+
+import numpy as np
+import pytest
+import torch
+
+from so3pose.errors import So3poseError
+from so3pose.geometry import backproject_pixels
+from so3pose.geometry.transforms import transform_points
+from so3pose.stage2 import MIN_CROP_POINTS, CropStage, load_crop_stage, save_crop_stage
+
+K = np.array([[300.0, 0.0, 80.0], [0.0, 300.0, 60.0], [0.0, 0.0, 1.0]])
+H, W = 120, 160
+
+
+def _scene():
+    """Wall at 1 m with two boxes at 0.8 m; sampled points labelled 1 (left box), 2 (right)."""
+    d = np.full((H, W), 1.0)
+    d[40:80, 30:70] = 0.8
+    d[40:80, 100:140] = 0.8
+    d[0:3, :] = 0.0  # a few pixels without depth
+    rng = np.random.default_rng(0)
+    pix = rng.choice(np.flatnonzero(d > 0), 600, replace=False)
+    pts = backproject_pixels(d, K, pix)
+    v, u = np.divmod(pix, W)
+    labels = np.where((d.reshape(-1)[pix] < 0.9) & (u < 80), 1, 0)
+    labels = np.where((d.reshape(-1)[pix] < 0.9) & (u >= 80), 2, labels)
+    return d, pts, labels
+
+
+class _Exact(torch.nn.Module):
+    """A 'crop network' that knows the object's pose: exact offsets to its keypoints."""
+
+    def __init__(self, kp_cam_minus_centre):
+        super().__init__()
+        self.kp = kp_cam_minus_centre  # set per call by the test
+        self.n_classes, self.n_out = 2, 4
+        self.dummy = torch.nn.Parameter(torch.zeros(1))
+
+    def forward(self, points, normals, rgb, cls):
+        return points[:, None] - self.kp()[None, :, None]
+
+
+def _stage(net, kp2):
+    return CropStage(net, [11, 12], {11: kp2, 12: kp2}, 64)
+
+
+def test_object_pixels_against_brute_force():
+    d, pts, labels = _scene()
+    stage = _stage(_Exact(lambda: None), np.zeros((4, 3)))
+    centre, radius = np.array([-0.12, 0.0, 0.8]), 0.12
+    got = stage.object_pixels(d, K, pts, labels, 1, centre, radius)
+    expected = []
+    for p in range(H * W):  # every pixel: valid, in the ball, nearest sample within 2 cm is a 1
+        z = d.reshape(-1)[p]
+        if not z > 0:
+            continue
+        x = backproject_pixels(d, K, np.array([p]))[0]
+        if np.linalg.norm(x - centre) > radius:
+            continue
+        dist = np.linalg.norm(pts - x, axis=1)
+        if dist.min() <= 0.02 and labels[np.argmin(dist)] == 1:
+            expected.append(p)
+    np.testing.assert_array_equal(got, np.array(expected))
+    assert len(got) > 1000 and (np.divmod(got, W)[1] < 80).all()  # the left box only
+
+
+def test_refine_writes_exact_votes_for_stage_1_keypoints():
+    """With exact crop offsets, every point of class 1 votes stage 1's keypoints exactly."""
+    d, pts, labels = _scene()
+    rng = np.random.default_rng(1)
+    from so3pose.geometry import random_rotmat
+
+    R = random_rotmat(rng=rng)
+    t = np.array([-0.12, 0.0, 0.78])
+    kp2 = rng.normal(0, 0.05, (4, 3))  # the crop stage's own keypoints (centre last)
+    kp1 = np.r_[rng.normal(0, 0.05, (5, 3)), np.zeros((1, 3))]  # stage 1's: other ones
+    holder = {}
+    net = _Exact(lambda: torch.as_tensor(transform_points(R, t, kp2) - holder["centre"]).float())
+    stage = _stage(net, kp2)
+    orig_crop = stage._crop
+
+    def crop(*a):
+        out = orig_crop(*a)
+        holder["centre"] = out[4]
+        return out
+
+    stage._crop = crop
+    n = len(pts)
+    outputs = {
+        "seg_logits": torch.nn.functional.one_hot(torch.as_tensor(labels), 3).T[None].float(),
+        "kp_ofst": torch.zeros(1, 5, n, 3),
+        "ctr_ofst": torch.as_tensor(pts - t)[None, None].float(),  # stage 1 centre votes: t
+    }
+    batch = {
+        "depth": torch.as_tensor(d)[None].float(),
+        "K_depth": torch.as_tensor(K)[None],
+        "rgb": torch.zeros(1, 3, H, W),
+        "points": torch.as_tensor(pts)[None].float(),
+    }
+    out = stage.refine(batch, outputs, {1: 11, 2: 12}, 1.0, {1: kp1, 2: kp1})
+    on = labels == 1
+    votes = pts[on][None] - out["kp_ofst"][0][:, on].double().numpy()
+    expected = transform_points(R, t, kp1[:-1])
+    np.testing.assert_allclose(votes, np.broadcast_to(expected[:, None], votes.shape), atol=1e-4)
+    ctr = pts[on] - out["ctr_ofst"][0, 0, on].double().numpy()
+    np.testing.assert_allclose(ctr, np.broadcast_to(t, ctr.shape), atol=1e-4)
+    # points of other classes keep stage 1's outputs
+    assert torch.equal(out["kp_ofst"][0][:, labels == 0], outputs["kp_ofst"][0][:, labels == 0])
+    assert stage.n_crops == 2 and stage.n_skipped == 0
+
+
+def test_too_few_pixels_keep_stage_1_and_are_counted():
+    d, pts, labels = _scene()
+    labels = labels.copy()
+    far = np.flatnonzero(labels == 0)[:2]
+    labels[far] = 2  # class 2 is now two stray wall points
+    labels[labels == 2] = 0
+    labels[far] = 2
+    stage = _stage(_Exact(lambda: torch.zeros(4, 3)), np.zeros((4, 3)))
+    n = len(pts)
+    outputs = {
+        "seg_logits": torch.nn.functional.one_hot(torch.as_tensor(labels), 3).T[None].float(),
+        "kp_ofst": torch.randn(1, 5, n, 3),
+        "ctr_ofst": torch.zeros(1, 1, n, 3),
+    }
+    batch = {"depth": torch.as_tensor(d)[None].float(), "K_depth": torch.as_tensor(K)[None],
+             "rgb": torch.zeros(1, 3, H, W), "points": torch.as_tensor(pts)[None].float()}  # fmt: skip
+    kp1 = np.zeros((6, 3))
+    kp1[0, 0] = 0.001  # a radius of 1.15 mm: fewer than MIN_CROP_POINTS pixels
+    out = stage.refine(batch, outputs, {1: 11, 2: 12}, 1.0, {1: kp1, 2: kp1})
+    assert stage.n_skipped == 2 and stage.n_crops == 0 and MIN_CROP_POINTS > 2
+    assert torch.equal(out["kp_ofst"], outputs["kp_ofst"])
+    with pytest.raises(So3poseError, match="depth image"):
+        stage.refine({"points": batch["points"]}, outputs, {1: 11}, 1.0, {1: kp1})
+
+
+def test_checkpoint_round_trip_and_bad_files(tmp_path):
+    from so3pose.models.crop_nets import make_crop_net
+
+    net = make_crop_net("vn", 2, 9)
+    kp = {11: np.random.default_rng(0).normal(size=(9, 3)), 12: np.zeros((9, 3))}
+    path = tmp_path / "s.stage2.pt"
+    save_crop_stage(path, CropStage(net, [11, 12], kp, 128, "vn"))
+    back = load_crop_stage(path, [11])
+    assert back.obj_ids == [11, 12] and back.n_points == 128
+    np.testing.assert_array_equal(back.keypoints[11], kp[11])
+    for a, b in zip(net.state_dict().values(), back.net.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    with pytest.raises(So3poseError, match=r"trained for objects \[11, 12\], not for \[5\]"):
+        load_crop_stage(path, [11, 5])
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(So3poseError, match="not a readable checkpoint"):
+        load_crop_stage(tmp_path / "junk.pt")
+    torch.save({"kind": "other"}, tmp_path / "other.pt")
+    with pytest.raises(So3poseError, match="not a so3pose stage 2"):
+        load_crop_stage(tmp_path / "other.pt")
+    with pytest.raises(So3poseError, match="not found"):
+        load_crop_stage(tmp_path / "missing.pt")
