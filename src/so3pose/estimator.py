@@ -14,20 +14,40 @@ from typing import Any
 import numpy as np
 import torch
 
+from so3pose.data.sampling import MIN_VALID_POINTS
+from so3pose.engine.checkpoint import resolve_checkpoint
 from so3pose.errors import So3poseError
 
 
-def resolve_checkpoint(path: str | Path) -> Path:
-    """A checkpoint file from a run folder (``best.pt``, else ``last.pt``) or a file path."""
-    path = Path(path)
-    if path.is_dir():
-        for name in ("best.pt", "last.pt"):
-            if (path / "checkpoints" / name).is_file():
-                return path / "checkpoints" / name
-        raise So3poseError(f"{path}: run folder without checkpoints/best.pt or checkpoints/last.pt")
-    if not path.is_file():
-        raise So3poseError(f"run folder or checkpoint not found: {path}")
-    return path
+def check_frame(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, names=("rgb", "depth")) -> None:
+    """Check an RGB-D frame before inference; one-line :class:`So3poseError` on bad input.
+
+    Args:
+        rgb: (H, W, 3) uint8.
+        depth: (H, W) float metres, 0 = missing.
+        K: (3, 3) intrinsics.
+    """
+    rgb = np.asarray(rgb)
+    depth = np.asarray(depth)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise So3poseError(f"{names[0]}: expected an (H, W, 3) colour image, got {rgb.shape}")
+    if depth.ndim != 2:
+        raise So3poseError(f"{names[1]}: expected an (H, W) depth image, got {depth.shape}")
+    if rgb.shape[:2] != depth.shape:
+        raise So3poseError(
+            f"{names[0]} is {rgb.shape[1]}x{rgb.shape[0]} but {names[1]} is "
+            f"{depth.shape[1]}x{depth.shape[0]} (width x height): sizes must match"
+        )
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise So3poseError("K: expected a (3, 3) intrinsic matrix with positive focal lengths")
+    valid = int(np.count_nonzero(np.isfinite(depth) & (depth > 0)))
+    if valid == 0:
+        raise So3poseError(f"{names[1]}: the depth image is all zero (no valid depth)")
+    if valid < MIN_VALID_POINTS:
+        raise So3poseError(
+            f"{names[1]}: only {valid} valid depth pixels (at least {MIN_VALID_POINTS} needed)"
+        )
 
 
 class Estimator:
@@ -216,8 +236,6 @@ class Estimator:
         Raises:
             So3poseError: mismatched sizes, too little valid depth, bad K.
         """
-        from so3pose.engine.predict import check_frame
-
         check_frame(rgb, depth, K)
         batch = self.frame_batch(rgb, depth, K, with_depth=search)
         return [tuple(p) for p in self.poses_for_batch(batch, icp=icp, search=search)[0]]  # type: ignore[misc]

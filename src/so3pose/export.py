@@ -299,7 +299,8 @@ def export_run(
         n_points: N of the example inputs (default: the run's; N is dynamic anyway).
         opset: ONNX opset.
     """
-    from so3pose.estimator import Estimator, resolve_checkpoint
+    from so3pose.engine.checkpoint import resolve_checkpoint
+    from so3pose.estimator import Estimator
 
     est = Estimator.from_checkpoint(run, device="cpu")
     cfg = model_cfg(est.model)

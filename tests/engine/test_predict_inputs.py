@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from so3pose.cli import main
-from so3pose.engine.predict import check_frame, parse_K, read_depth, read_rgb
+from so3pose.engine.predict import parse_K, read_depth, read_rgb
 from so3pose.errors import So3poseError
+from so3pose.estimator import check_frame
 
 
 def test_parse_K():
@@ -111,10 +112,3 @@ def test_cli_missing_run_is_one_line(frame, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "norun" in err
-
-
-def test_min_points_agrees_with_sampling():
-    from so3pose.data import sampling
-    from so3pose.engine import predict
-
-    assert predict.MIN_VALID_POINTS == sampling.MIN_VALID_POINTS

@@ -83,6 +83,19 @@ def save_checkpoint(path: str | Path, **fields: Any) -> None:
     atomic_torch_save(ckpt, path)
 
 
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint file from a run folder (``best.pt``, else ``last.pt``) or a file path."""
+    path = Path(path)
+    if path.is_dir():
+        for name in ("best.pt", "last.pt"):
+            if (path / "checkpoints" / name).is_file():
+                return path / "checkpoints" / name
+        raise So3poseError(f"{path}: run folder without checkpoints/best.pt or checkpoints/last.pt")
+    if not path.is_file():
+        raise So3poseError(f"run folder or checkpoint not found: {path}")
+    return path
+
+
 def load_checkpoint(
     path: str | Path,
     expected_model_config: dict[str, Any] | None = None,

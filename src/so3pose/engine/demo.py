@@ -280,8 +280,7 @@ def export_checkpoint(
     """
     import torch
 
-    from so3pose.engine.checkpoint import atomic_torch_save, load_checkpoint
-    from so3pose.estimator import resolve_checkpoint
+    from so3pose.engine.checkpoint import atomic_torch_save, load_checkpoint, resolve_checkpoint
 
     src = resolve_checkpoint(run)
     ckpt = load_checkpoint(src)

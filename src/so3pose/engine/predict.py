@@ -19,9 +19,6 @@ from so3pose.config import PredictConfig
 from so3pose.engine.logging_utils import write_json_atomic
 from so3pose.errors import So3poseError
 
-MIN_VALID_POINTS = 400
-"""As ``so3pose.data.sampling.MIN_VALID_POINTS`` (a test pins the two together)."""
-
 
 def parse_K(text: str) -> np.ndarray:
     """Parse ``fx,fy,cx,cy`` into a (3, 3) float64 intrinsic matrix.
@@ -96,37 +93,6 @@ def read_depth(path: str | Path, depth_scale: float = 1.0) -> np.ndarray:
     return depth.astype(np.float32)
 
 
-def check_frame(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, names=("rgb", "depth")) -> None:
-    """Check an RGB-D frame before inference; one-line :class:`So3poseError` on bad input.
-
-    Args:
-        rgb: (H, W, 3) uint8.
-        depth: (H, W) float metres, 0 = missing.
-        K: (3, 3) intrinsics.
-    """
-    rgb = np.asarray(rgb)
-    depth = np.asarray(depth)
-    if rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise So3poseError(f"{names[0]}: expected an (H, W, 3) colour image, got {rgb.shape}")
-    if depth.ndim != 2:
-        raise So3poseError(f"{names[1]}: expected an (H, W) depth image, got {depth.shape}")
-    if rgb.shape[:2] != depth.shape:
-        raise So3poseError(
-            f"{names[0]} is {rgb.shape[1]}x{rgb.shape[0]} but {names[1]} is "
-            f"{depth.shape[1]}x{depth.shape[0]} (width x height): sizes must match"
-        )
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise So3poseError("K: expected a (3, 3) intrinsic matrix with positive focal lengths")
-    valid = int(np.count_nonzero(np.isfinite(depth) & (depth > 0)))
-    if valid == 0:
-        raise So3poseError(f"{names[1]}: the depth image is all zero (no valid depth)")
-    if valid < MIN_VALID_POINTS:
-        raise So3poseError(
-            f"{names[1]}: only {valid} valid depth pixels (at least {MIN_VALID_POINTS} needed)"
-        )
-
-
 def poses_to_json(poses, K: np.ndarray, cfg: PredictConfig) -> dict[str, Any]:
     """JSON document of ``predict``: poses in metres, camera frame, x_cam = R x_obj + t."""
     return {
@@ -156,9 +122,11 @@ def predict(cfg: PredictConfig) -> list[tuple[int, np.ndarray, np.ndarray, float
     K = parse_K(",".join(str(v) for v in cfg.K)) if not isinstance(cfg.K, np.ndarray) else cfg.K
     rgb = read_rgb(cfg.rgb)
     depth = read_depth(cfg.depth, cfg.depth_scale)
-    check_frame(rgb, depth, K, names=(f"--rgb {cfg.rgb}", f"--depth {cfg.depth}"))
 
+    from so3pose.estimator import check_frame
     from so3pose.runtime_onnx import load_estimator
+
+    check_frame(rgb, depth, K, names=(f"--rgb {cfg.rgb}", f"--depth {cfg.depth}"))
 
     estimator = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx, n_points=cfg.points)
     poses = estimator.predict(rgb, depth, K, icp=cfg.icp, search=cfg.search)

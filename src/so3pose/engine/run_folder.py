@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.utils.data import Subset
 
 from so3pose.config import TrainConfig
 from so3pose.engine import RunPaths
@@ -157,8 +158,6 @@ def build_datasets(cfg: TrainConfig, run: RunInfo):
     )  # fmt: skip
     val_set = None
     if cfg.val_split is not None:
-        from so3pose.engine.train import subset
-
         val = PoseDataset(
             [BopSplit(cfg.data[0], cfg.val_split)], run.obj_ids, run.keypoints, n_points,
             augment=False, seed=cfg.seed + 1, **common,
@@ -190,3 +189,8 @@ def checkpoint_meta(run: RunInfo) -> dict[str, Any]:
         "diameters": {str(i): float(run.models_info[i].diameter) for i in run.obj_ids},
         "symmetric_ids": [int(i) for i in run.obj_ids if run.models_info[i].is_symmetric],
     }
+
+
+def subset(dataset, n: int):
+    """The first ``n`` items of a dataset (all when it is shorter)."""
+    return dataset if len(dataset) <= n else Subset(dataset, list(range(n)))

@@ -14,13 +14,14 @@ from typing import Any
 
 import torch
 from torch import nn
-from torch.utils.data import DataLoader, Subset
+from torch.utils.data import DataLoader
 
 from so3pose.config import TrainConfig
 from so3pose.engine import RunPaths
 from so3pose.engine.checkpoint import (
     load_checkpoint,
     load_model_state,
+    resolve_checkpoint,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -191,8 +192,6 @@ class Trainer:
         The run's model is built from its config (``--model-arg`` overrides are not applied)
         and the run takes over its keypoints (:meth:`_take_over_keypoints`).
         """
-        from so3pose.estimator import resolve_checkpoint
-
         try:
             src = resolve_checkpoint(source)
             ckpt = load_checkpoint(src)
@@ -423,8 +422,3 @@ def train(cfg: TrainConfig, resume: bool = False) -> nn.Module:
         return trainer.model
     finally:
         teardown_distributed()
-
-
-def subset(dataset, n: int):
-    """The first ``n`` items of a dataset (all when it is shorter)."""
-    return dataset if len(dataset) <= n else Subset(dataset, list(range(n)))
