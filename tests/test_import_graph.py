@@ -85,12 +85,10 @@ def import_graph(src: Path = SRC, package: str = PACKAGE) -> dict[str, set[str]]
     return {m: imported_modules(m, p, known) for m, p in names.items()}
 
 
-def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
-    """The non-trivial strongly connected components, each given as one cycle through it.
+def strongly_connected(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The components of two or more mutually importing modules (or one importing itself).
 
-    Tarjan's algorithm (iterative); for each component of two or more modules (or one module
-    importing itself) a shortest cycle through its smallest member is returned, as a list of
-    modules whose last element imports the first.
+    Tarjan's algorithm, iterative; each component sorted, the list sorted.
     """
     index: dict[str, int] = {}
     low: dict[str, int] = {}
@@ -133,7 +131,15 @@ def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
                         break
                 if len(comp) > 1 or node in graph.get(node, ()):
                     components.append(sorted(comp))
-    return [_cycle_through(sorted(c)[0], set(c), graph) for c in sorted(components)]
+    return sorted(components)
+
+
+def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """One shortest cycle through the first module of each :func:`strongly_connected` component.
+
+    Each cycle is a list of modules, each importing the next and the last importing the first.
+    """
+    return [_cycle_through(c[0], set(c), graph) for c in strongly_connected(graph)]
 
 
 def _cycle_through(start: str, comp: set[str], graph: dict[str, set[str]]) -> list[str]:
@@ -161,9 +167,12 @@ def _cycle_through(start: str, comp: set[str], graph: dict[str, set[str]]) -> li
 def test_no_import_cycle_in_package() -> None:
     graph = import_graph()
     assert len(graph) > 30, "the package was not found"
-    cycles = find_cycles(graph)
-    message = "\n".join(" -> ".join([*c, c[0]]) for c in cycles)
-    assert not cycles, f"import cycles in {PACKAGE}:\n{message}"
+    components = strongly_connected(graph)
+    message = "\n".join(
+        f"{' -> '.join([*cycle, cycle[0]])}   (modules in the loop: {', '.join(comp)})"
+        for comp, cycle in zip(components, find_cycles(graph), strict=True)
+    )
+    assert not components, f"import cycles in {PACKAGE}:\n{message}"
 
 
 def _write(root: Path, files: dict[str, str]) -> None:
