@@ -1,26 +1,33 @@
 """Object poses from per-point outputs: segmentation -> mean-shift votes -> keypoint fit [-> ICP].
 
-Pipeline of one frame (DESIGN §3, "Pose from votes"), for each class ``c`` present with at least
-``min_points`` points (class 0 is background and never posed):
+Pipeline of one frame (DESIGN §3, "Pose from votes"), :func:`poses_from_outputs`, for each class
+``c`` present with at least ``min_points`` points (class 0 is background and never posed;
+:func:`check_outputs` and :func:`group_by_class` come first); each step is a function of its own:
 
 1. centre votes ``p - ctr_ofst`` of the class's points -> main mode (:func:`so3pose.voting.
    mean_shift`); the points whose centre vote lies within the inlier radius of that mode are the
-   *inliers* of the object (the other points are treated as mis-segmented or as bad voters);
-2. keypoint votes ``p - kp_ofst[k]`` of the inliers -> one main mode per keypoint;
+   *inliers* of the object (the other points are treated as mis-segmented or as bad voters;
+   :func:`vote_centres`);
+2. keypoint votes ``p - kp_ofst[k]`` of the inliers -> one main mode per keypoint
+   (:func:`vote_keypoints`);
 3. ``R, t = fit_rigid(model keypoints, voted keypoints)`` over the K + 1 points (K keypoints,
-   centre last), least squares (SVD, reflection-corrected), in float64;
-4. optionally ICP of model points against all the points segmented as ``c``;
+   centre last), least squares (SVD, reflection-corrected), in float64
+   (:func:`fit_keypoint_poses`; the score: :func:`pose_scores`);
+4. optionally ICP of model points against all the points segmented as ``c`` (:func:`refine_pose`
+   on :func:`observed_points`);
 5. optionally (``search=True``) the model-based multi-start ICP of
    :func:`so3pose.geometry.pose_search.search_pose` around the pose of step 3, on the depth
    pixels near the points segmented as ``c`` (each valid depth pixel takes the label of the
-   nearest sampled point within ``DENSE_LABEL_DIST``), then ICP on them. It does not use the
-   network beyond steps 1-3, so results must name it (``--search``);
+   nearest sampled point within ``DENSE_LABEL_DIST``: :func:`label_depth`), then ICP on them
+   (:func:`refine_pose` with ``search``). It does not use the network beyond steps 1-3, so
+   results must name it (``--search``);
 6. with the search on a depth image and several objects, scene consistency: a depth pixel
    labelled as one object that another object's searched pose explains (within 1 cm) and its
    own does not is released from it (:func:`so3pose.geometry.pose_search.release_explained`;
    segmentation errors sit at the contacts between objects); an object that loses at least 3 %
    of its pixels so is searched again from its pose, on the rest. On 60 held-out demo renders
-   this lifted the search from 85.5 to 86.8 % ADD(-S)-0.1d (docs/accuracy.md).
+   this lifted the search from 85.5 to 86.8 % ADD(-S)-0.1d (docs/accuracy.md;
+   :func:`release_and_search_again`).
 
 All classes and keypoints of a frame are voted in two batched mean-shift calls (centres, then
 all keypoints of all classes); everything stays on the device of ``points`` until the final 3x3
@@ -165,12 +172,93 @@ def _as_tensor(x: Any, name: str, dtype=None, device=None) -> Tensor:
         raise So3poseError(f"{name}: cannot convert to a tensor ({e})") from None
 
 
-def _group_by_class(labels: Tensor, classes: list[int], min_points: int):
-    """Padded point indices per selected class.
+class VoteInputs(NamedTuple):
+    """The per-point outputs of one frame, checked, as tensors on the device of ``points``.
+
+    Attributes:
+        points: (N, 3) float32 or float64, camera frame, metres.
+        labels: (N,) int64 class per point (0 background).
+        kp_ofst: (K, N, 3) keypoint offsets ``p - kp``, dtype of ``points``, metres.
+        ctr_ofst: (1, N, 3) centre offsets ``p - ctr``, dtype of ``points``, metres.
+        classes: the classes to pose (> 0, in both ``kp_model`` and ``cls_to_obj``), increasing.
+    """
+
+    points: Tensor
+    labels: Tensor
+    kp_ofst: Tensor
+    ctr_ofst: Tensor
+    classes: list[int]
+
+
+def check_outputs(
+    points: Any,
+    labels: Any,
+    kp_ofst: Any,
+    ctr_ofst: Any,
+    kp_model: Mapping[int, Any],
+    cls_to_obj: Mapping[int, int],
+) -> VoteInputs:
+    """Step 0: convert and check the arguments of :func:`poses_from_outputs` (same meanings).
+
+    Integer points are taken as float64, half precision (mixed-precision outputs) as float32;
+    the offsets follow the points' dtype and device, the labels become int64.
+
+    Raises:
+        So3poseError: a shape that does not match ``points (N, 3)``, or a ``kp_model`` entry of
+            a posed class that is not ``(K + 1, 3)``.
+    """
+    pts = _as_tensor(points, "points")
+    if not pts.is_floating_point():
+        pts = pts.double()
+    elif pts.dtype not in (torch.float32, torch.float64):
+        pts = pts.float()  # half / bfloat16 (mixed precision): vote in float32
+    dev, dt = pts.device, pts.dtype
+    lab = _as_tensor(labels, "labels", device=dev).long()
+    kpo = _as_tensor(kp_ofst, "kp_ofst", dtype=dt, device=dev)
+    cto = _as_tensor(ctr_ofst, "ctr_ofst", dtype=dt, device=dev)
+    n = pts.shape[0] if pts.dim() == 2 else -1
+    if pts.dim() != 2 or pts.shape[1] != 3:
+        raise So3poseError(f"points: expected (N, 3), got {tuple(pts.shape)}")
+    if lab.shape != (n,):
+        raise So3poseError(f"labels: expected ({n},), got {tuple(lab.shape)}")
+    if kpo.dim() != 3 or kpo.shape[1:] != (n, 3):
+        raise So3poseError(f"kp_ofst: expected (K, {n}, 3), got {tuple(kpo.shape)}")
+    if cto.shape != (1, n, 3):
+        raise So3poseError(f"ctr_ofst: expected (1, {n}, 3), got {tuple(cto.shape)}")
+    n_kp = kpo.shape[0]
+    classes = sorted(c for c in kp_model if c in cls_to_obj and c > 0)
+    for c in classes:
+        if np.shape(kp_model[c]) != (n_kp + 1, 3):
+            raise So3poseError(
+                f"kp_model[{c}]: expected ({n_kp + 1}, 3) (K keypoints + centre), "
+                f"got {np.shape(kp_model[c])}"
+            )
+    return VoteInputs(pts, lab, kpo, cto, classes)
+
+
+class ClassPoints(NamedTuple):
+    """The points of each posed class, as padded index rows.
+
+    Attributes:
+        classes: the C classes with at least ``min_points`` points, increasing.
+        idx: (C, Nmax) int64 point indices of each class, in increasing order, 0-padded.
+        mask: (C, Nmax) bool, True on the valid slots of ``idx``.
+    """
+
+    classes: list[int]
+    idx: Tensor
+    mask: Tensor
+
+
+def group_by_class(labels: Tensor, classes: list[int], min_points: int) -> ClassPoints:
+    """The points of each class of ``classes`` that has at least ``min_points`` of them.
+
+    Args:
+        labels: (N,) int64 class per point; classes: candidate classes (non-empty).
+        min_points: classes with fewer points are left out (at least 1 point in any case).
 
     Returns:
-        sel: the classes with >= min_points points (sorted); idx: (C, Nmax) int64 point indices;
-        mask: (C, Nmax) bool valid slots. Empty tensors when no class qualifies.
+        :class:`ClassPoints`; empty tensors (0, 0) when no class qualifies.
     """
     dev = labels.device
     top = max(max(classes), int(labels.max())) if labels.numel() else max(classes)
@@ -181,7 +269,7 @@ def _group_by_class(labels: Tensor, classes: list[int], min_points: int):
     sel = sel_t.tolist()
     if not sel:
         empty = torch.zeros(0, 0, dtype=torch.int64, device=dev)
-        return sel, empty, empty.bool()
+        return ClassPoints(sel, empty, empty.bool())
     slot_of = torch.full((top + 1,), -1, dtype=torch.int64, device=dev)
     slot_of[sel_t] = torch.arange(len(sel), device=dev)
     slot = slot_of[labels.clamp_min(0)]
@@ -197,7 +285,277 @@ def _group_by_class(labels: Tensor, classes: list[int], min_points: int):
     mask = torch.zeros(len(sel), n_max, dtype=torch.bool, device=dev)
     idx[slot, pos] = pt_idx
     mask[slot, pos] = True
-    return sel, idx, mask
+    return ClassPoints(sel, idx, mask)
+
+
+class CentreVotes(NamedTuple):
+    """Step 1's result for C classes.
+
+    Attributes:
+        mode: (C, 3) main mode of each class's centre votes, camera frame, metres.
+        inliers: (C, Nmax) bool over the slots of :class:`ClassPoints`: the points whose centre
+            vote lies within the inlier radius of the mode (all the class's points when none do).
+        n_inliers: (C,) int64 number of inliers before that fallback (0 when none).
+        finite: (C,) bool, the class has at least one finite centre vote.
+    """
+
+    mode: Tensor
+    inliers: Tensor
+    n_inliers: Tensor
+    finite: Tensor
+
+
+def vote_centres(
+    points: Tensor,
+    ctr_ofst: Tensor,
+    groups: ClassPoints,
+    bandwidth: float,
+    *,
+    tol: float,
+    n_seeds: int,
+    inlier_radius: float | None,
+) -> CentreVotes:
+    """Step 1: the centre votes ``p - ctr_ofst`` of every class, voted in one mean-shift call.
+
+    Args:
+        points: (N, 3) camera frame, metres; ctr_ofst: (1, N, 3) centre offsets, metres.
+        groups: the classes' points (:func:`group_by_class`).
+        bandwidth, tol, inlier_radius: metres (:func:`so3pose.voting.mean_shift`; the inlier
+            radius defaults to the bandwidth); n_seeds: mean-shift seeds per class.
+    """
+    votes = (points - ctr_ofst[0])[groups.idx]  # (C, Nmax, 3)
+    mode, inl = mean_shift(
+        votes, bandwidth, mask=groups.mask, tol=tol, n_seeds=n_seeds, inlier_radius=inlier_radius
+    )
+    n_in = inl.sum(1)
+    inl = torch.where((n_in > 0)[:, None], inl, groups.mask)  # no inlier at all: keep every point
+    finite = (groups.mask & torch.isfinite(votes).all(-1)).any(1)
+    return CentreVotes(mode, inl, n_in, finite)
+
+
+def vote_keypoints(
+    points: Tensor,
+    kp_ofst: Tensor,
+    groups: ClassPoints,
+    inliers: Tensor,
+    bandwidth: float,
+    *,
+    tol: float,
+    n_seeds: int,
+) -> tuple[Tensor, Tensor]:
+    """Step 2: the keypoint votes ``p - kp_ofst[k]`` of each class's centre inliers, all
+    classes x keypoints in one mean-shift call.
+
+    Args:
+        points: (N, 3) camera frame, metres; kp_ofst: (K, N, 3) keypoint offsets, metres.
+        groups: the classes' points; inliers: (C, Nmax) bool (:attr:`CentreVotes.inliers`).
+        bandwidth, tol: metres; n_seeds: mean-shift seeds per vote set.
+
+    Returns:
+        modes: (C, K, 3) the main mode per class and keypoint, camera frame, metres;
+        finite: (C, K) bool, the vote set has at least one finite inlier vote.
+    """
+    n_cls, n_max = groups.idx.shape
+    n_kp = kp_ofst.shape[0]
+    votes = (points[None] - kp_ofst)[:, groups.idx]  # (K, C, Nmax, 3)
+    votes = votes.transpose(0, 1).reshape(n_cls * n_kp, n_max, 3)
+    mask = inliers[:, None, :].expand(n_cls, n_kp, n_max).reshape(n_cls * n_kp, n_max)
+    modes, _ = mean_shift(votes, bandwidth, mask=mask, tol=tol, n_seeds=n_seeds)
+    finite = (mask & torch.isfinite(votes).all(-1)).any(1).reshape(n_cls, n_kp)
+    return modes.reshape(n_cls, n_kp, 3), finite
+
+
+def fit_keypoint_poses(
+    kp_model: Mapping[int, Any],
+    classes: list[int],
+    kp_modes: Tensor,
+    kp_finite: Tensor,
+    centres: CentreVotes,
+) -> tuple[Tensor, Tensor]:
+    """Step 3: ``R, t`` per class by the least-squares fit of the model keypoints and centre to
+    the voted ones (:func:`so3pose.geometry.fit_rigid`, float64).
+
+    A vote set without any finite vote (diverged outputs) has a meaningless mode and is left out
+    of its fit (weight 0).
+
+    Args:
+        kp_model: class -> (K + 1, 3) model keypoints, centre last, object frame, metres.
+        classes: the C posed classes; kp_modes: (C, K, 3) and kp_finite: (C, K) from
+            :func:`vote_keypoints`; centres: step 1's :class:`CentreVotes`.
+
+    Returns:
+        R: (C, 3, 3) float64, object to camera frame; t: (C, 3) float64, camera frame, metres.
+    """
+    model = torch.as_tensor(
+        np.stack([np.asarray(kp_model[c], dtype=np.float64) for c in classes]),
+        device=kp_modes.device,
+    )
+    voted = torch.cat([kp_modes, centres.mode[:, None]], dim=1)  # (C, K + 1, 3)
+    ok = torch.cat([kp_finite, centres.finite[:, None]], dim=1)
+    weights = None if bool(ok.all()) else ok.double()
+    return fit_rigid(model, voted.double(), weights)
+
+
+def pose_scores(groups: ClassPoints, n_inliers: Tensor, seg_probs: Any, n: int) -> Tensor:
+    """Confidence per class: mean label probability of its points x its centre-inlier fraction.
+
+    Args:
+        groups: the classes' points; n_inliers: (C,) step 1's inlier counts.
+        seg_probs: (N,) probability of each point's label, or None (probability 1, as for
+            ground-truth labels); n: the number of points N.
+
+    Returns:
+        (C,) float64 scores in [0, 1].
+
+    Raises:
+        So3poseError: ``seg_probs`` not of shape (N,).
+    """
+    n_pts = groups.mask.sum(1).to(torch.float64)
+    if seg_probs is None:
+        mean_prob = torch.ones_like(n_pts)
+    else:
+        pr = _as_tensor(seg_probs, "seg_probs", dtype=torch.float64, device=groups.idx.device)
+        if pr.shape != (n,):
+            raise So3poseError(f"seg_probs: expected ({n},), got {tuple(pr.shape)}")
+        mean_prob = (pr[groups.idx] * groups.mask).sum(1) / n_pts
+    return mean_prob * n_inliers.to(torch.float64) / n_pts
+
+
+class LabelledDepth(NamedTuple):
+    """A depth image whose valid pixels carry the labels of the nearest sampled points.
+
+    Attributes:
+        points: (M, 3) float64 back-projected valid depth pixels, camera frame, metres.
+        labels: (M,) int64 class of the nearest sampled point within ``DENSE_LABEL_DIST``, else 0.
+        depth: (H, W) float64 depth, metres (0 = missing).
+        K: (3, 3) float64 intrinsics of ``depth``.
+    """
+
+    points: np.ndarray
+    labels: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray
+
+
+def label_depth(points: Tensor, labels: Tensor, depth: Any, K_depth: Any) -> LabelledDepth:
+    """Step 5's observations: the depth pixels, labelled from the sampled points.
+
+    The labels are those of :func:`dense_labels` (nearest sampled point within
+    ``DENSE_LABEL_DIST``).
+
+    Args:
+        points: (N, 3) sampled points, camera frame, metres; labels: (N,) their classes.
+        depth: (H, W) depth, metres (0 = missing); K_depth: (3, 3) its intrinsics.
+    """
+    dmap = np.asarray(_as_tensor(depth, "depth").detach().cpu().double().numpy())
+    Kd = np.asarray(_as_tensor(K_depth, "K_depth").detach().cpu().double().numpy())
+    dense, lab = dense_labels(
+        points.detach().cpu().double().numpy(), labels.cpu().numpy(), dmap, Kd
+    )
+    return LabelledDepth(dense, lab, dmap, Kd)
+
+
+def labelled_pixels(labelled: LabelledDepth, c: int) -> np.ndarray:
+    """(M,) bool: the finite depth points of ``labelled`` that carry the label ``c``."""
+    return (labelled.labels == c) & np.isfinite(labelled.points).all(axis=1)
+
+
+def observed_points(
+    points: Tensor, groups: ClassPoints, i: int, labelled: LabelledDepth | None
+) -> np.ndarray:
+    """The observation of class ``groups.classes[i]`` that ICP or the search aligns the model to.
+
+    Args:
+        points: (N, 3) sampled points, camera frame, metres; groups: the classes' points.
+        labelled: the labelled depth image (search on a depth image), or None.
+
+    Returns:
+        (M, 3) float64, camera frame, metres, all finite: the class's labelled depth pixels, or
+        (``labelled`` None) its segmented sampled points.
+    """
+    if labelled is not None:
+        return labelled.points[labelled_pixels(labelled, groups.classes[i])]
+    obs = points[groups.idx[i][groups.mask[i]]].detach().cpu().double().numpy()
+    return obs[np.isfinite(obs).all(axis=1)]
+
+
+def refine_pose(
+    model: np.ndarray,
+    observed: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    *,
+    search: bool,
+    labelled: LabelledDepth | None,
+    icp_max_iters: int,
+    icp_max_corr_dist: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Step 4 (ICP) or, with ``search``, step 5 (the pose search, then ICP) for one object.
+
+    Args:
+        model: (P, 3) model points, object frame, metres; observed: (M, 3) camera frame, metres
+            (:func:`observed_points`); R: (3, 3), t: (3,) the pose to start from.
+        labelled: the search scores free space on its depth image (None: on the points only).
+        icp_max_iters, icp_max_corr_dist: ICP settings (metres).
+
+    Returns:
+        The refined ``R (3, 3), t (3,)``, ``x_cam = R @ x_obj + t``.
+    """
+    if search:
+        depth, K = (labelled.depth, labelled.K) if labelled is not None else (None, None)
+        return _search_then_icp(model, observed, R, t, depth, K, icp_max_iters, icp_max_corr_dist)
+    R, t, _ = icp_refine(
+        model, observed, R, t, max_iters=icp_max_iters, max_corr_dist=icp_max_corr_dist,
+        direction="observed_to_model",
+    )  # fmt: skip
+    return R, t
+
+
+def release_and_search_again(
+    poses: list[tuple[np.ndarray, np.ndarray]],
+    models: Mapping[int, np.ndarray],
+    classes: list[int],
+    labelled: LabelledDepth,
+    *,
+    icp_max_iters: int,
+    icp_max_corr_dist: float,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Step 6: scene consistency of the searched objects of one depth image.
+
+    A labelled depth pixel that another object's pose explains (within ``SCENE_EXPLAINED_DIST``)
+    and its own does not is released from it (:func:`so3pose.geometry.pose_search.
+    release_explained`); an object that loses at least ``SCENE_MIN_RELEASED`` of its pixels so
+    (and keeps 3) is searched again from its pose, on the rest. Fewer than two objects: no-op.
+
+    Args:
+        poses: per class index, the searched ``(R (3, 3), t (3,))``.
+        models: class index -> (P, 3) model points, object frame, metres (the searched objects).
+        classes: the posed classes (index -> class); labelled: the labelled depth image.
+        icp_max_iters, icp_max_corr_dist: ICP settings (metres).
+
+    Returns:
+        The poses, those searched again replaced.
+    """
+    from so3pose.geometry.pose_search import explained_points, release_explained
+
+    searched = {i: labelled_pixels(labelled, classes[i]) for i in models}
+    if len(searched) < 2:
+        return poses
+    cand = np.flatnonzero(np.logical_or.reduce(list(searched.values())))  # labelled pixels
+    obs_cand = labelled.points[cand]
+    mine = {i: m[cand] for i, m in searched.items()}
+    explained = {
+        i: explained_points(models[i], *poses[i], obs_cand, SCENE_EXPLAINED_DIST) for i in searched
+    }
+    poses = list(poses)
+    for i, kept in release_explained(mine, explained).items():
+        n_before = int(mine[i].sum())
+        if n_before - int(kept.sum()) >= SCENE_MIN_RELEASED * n_before and kept.sum() >= 3:
+            poses[i] = _search_then_icp(
+                models[i], obs_cand[kept], *poses[i], labelled.depth, labelled.K, icp_max_iters,
+                icp_max_corr_dist,
+            )  # fmt: skip
+    return poses
 
 
 def poses_from_outputs(
@@ -224,6 +582,10 @@ def poses_from_outputs(
     scene_consistency: bool = True,
 ) -> list[PoseHypothesis]:
     """Object poses of one frame from per-point labels and offsets.
+
+    The steps of the module docstring: :func:`check_outputs`, :func:`group_by_class`, then
+    :func:`vote_centres` (1), :func:`vote_keypoints` (2), :func:`fit_keypoint_poses` (3) and
+    :func:`pose_scores`, :func:`refine_pose` (4 or 5) and :func:`release_and_search_again` (6).
 
     Args:
         points: (N, 3) observed points, camera frame, metres (not centred).
@@ -253,131 +615,40 @@ def poses_from_outputs(
         in the dtype of ``points`` (float64 gives exact poses from exact votes; integer points
         are taken as float64, half precision as float32), the fit in float64.
     """
-    pts = _as_tensor(points, "points")
-    if not pts.is_floating_point():
-        pts = pts.double()
-    elif pts.dtype not in (torch.float32, torch.float64):
-        pts = pts.float()  # half / bfloat16 (mixed precision): vote in float32
-    dev, dt = pts.device, pts.dtype
-    lab = _as_tensor(labels, "labels", device=dev).long()
-    kpo = _as_tensor(kp_ofst, "kp_ofst", dtype=dt, device=dev)
-    cto = _as_tensor(ctr_ofst, "ctr_ofst", dtype=dt, device=dev)
-    n = pts.shape[0] if pts.dim() == 2 else -1
-    if pts.dim() != 2 or pts.shape[1] != 3:
-        raise So3poseError(f"points: expected (N, 3), got {tuple(pts.shape)}")
-    if lab.shape != (n,):
-        raise So3poseError(f"labels: expected ({n},), got {tuple(lab.shape)}")
-    if kpo.dim() != 3 or kpo.shape[1:] != (n, 3):
-        raise So3poseError(f"kp_ofst: expected (K, {n}, 3), got {tuple(kpo.shape)}")
-    if cto.shape != (1, n, 3):
-        raise So3poseError(f"ctr_ofst: expected (1, {n}, 3), got {tuple(cto.shape)}")
-    n_kp = kpo.shape[0]
-    classes = sorted(c for c in kp_model if c in cls_to_obj and c > 0)
-    for c in classes:
-        if np.shape(kp_model[c]) != (n_kp + 1, 3):
-            raise So3poseError(
-                f"kp_model[{c}]: expected ({n_kp + 1}, 3) (K keypoints + centre), "
-                f"got {np.shape(kp_model[c])}"
-            )
-    if not classes or n == 0:
+    inp = check_outputs(points, labels, kp_ofst, ctr_ofst, kp_model, cls_to_obj)
+    if not inp.classes or len(inp.points) == 0:
         return []
-    sel, idx, mask = _group_by_class(lab, classes, min_points)
-    if not sel:
+    groups = group_by_class(inp.labels, inp.classes, min_points)
+    if not groups.classes:
         return []
-    n_cls, n_max = idx.shape
-
-    # 1. Centre votes of every class in one call.
-    ctr_votes = (pts - cto[0])[idx]  # (C, Nmax, 3)
-    ctr_mode, inl = mean_shift(
-        ctr_votes, bandwidth, mask=mask, tol=tol, n_seeds=n_seeds, inlier_radius=inlier_radius
-    )
-    n_in = inl.sum(1)
-    inl = torch.where((n_in > 0)[:, None], inl, mask)  # no inlier at all: keep every point
-    # 2. Keypoint votes of the inliers, all classes x keypoints in one call.
-    kp_votes = (pts[None] - kpo)[:, idx]  # (K, C, Nmax, 3)
-    kp_votes = kp_votes.transpose(0, 1).reshape(n_cls * n_kp, n_max, 3)
-    kp_mask = inl[:, None, :].expand(n_cls, n_kp, n_max).reshape(n_cls * n_kp, n_max)
-    kp_mode, _ = mean_shift(kp_votes, bandwidth, mask=kp_mask, tol=tol, n_seeds=n_seeds)
-    voted = torch.cat([kp_mode.reshape(n_cls, n_kp, 3), ctr_mode[:, None]], dim=1)
-    # 3. Least-squares fit, float64.
-    model = torch.as_tensor(
-        np.stack([np.asarray(kp_model[c], dtype=np.float64) for c in sel]), device=dev
-    )
-    # A vote set without any finite vote (diverged outputs) gets a zero mode: leave it out.
-    ok = torch.cat(
-        [
-            (kp_mask & torch.isfinite(kp_votes).all(-1)).any(1).reshape(n_cls, n_kp),
-            (mask & torch.isfinite(ctr_votes).all(-1)).any(1)[:, None],
-        ],
-        dim=1,
-    )
-    weights = None if bool(ok.all()) else ok.double()
-    R, t = fit_rigid(model, voted.double(), weights)
-    # Score: mean label probability x centre-inlier fraction.
-    n_pts = mask.sum(1).to(torch.float64)
-    if seg_probs is None:
-        mean_prob = torch.ones_like(n_pts)
-    else:
-        pr = _as_tensor(seg_probs, "seg_probs", dtype=torch.float64, device=dev)
-        if pr.shape != (n,):
-            raise So3poseError(f"seg_probs: expected ({n},), got {tuple(pr.shape)}")
-        mean_prob = (pr[idx] * mask).sum(1) / n_pts
-    score = mean_prob * n_in.to(torch.float64) / n_pts
-
-    R_np, t_np, score_np = R.cpu().numpy(), t.cpu().numpy(), score.cpu().numpy()
-    dense = dmap = Kd = None
+    pts = inp.points
+    centres = vote_centres(pts, inp.ctr_ofst, groups, bandwidth, tol=tol, n_seeds=n_seeds,
+                           inlier_radius=inlier_radius)  # fmt: skip
+    kp_modes, kp_finite = vote_keypoints(pts, inp.kp_ofst, groups, centres.inliers, bandwidth,
+                                         tol=tol, n_seeds=n_seeds)  # fmt: skip
+    R, t = fit_keypoint_poses(kp_model, groups.classes, kp_modes, kp_finite, centres)
+    score = pose_scores(groups, centres.n_inliers, seg_probs, len(pts)).cpu().numpy()
+    poses = list(zip(R.cpu().numpy(), t.cpu().numpy(), strict=True))
+    objs = [int(cls_to_obj[c]) for c in groups.classes]
+    models = {}  # class index -> (P, 3) model points of the objects refined (steps 4-6)
+    if (icp or search) and model_points is not None:
+        models = {i: np.asarray(model_points[o], np.float64) for i, o in enumerate(objs)
+                  if o in model_points}  # fmt: skip
+    labelled = None
     if search and depth is not None and K_depth is not None:
-        dmap = np.asarray(_as_tensor(depth, "depth").detach().cpu().double().numpy())
-        Kd = np.asarray(_as_tensor(K_depth, "K_depth").detach().cpu().double().numpy())
-        dense = dense_labels(pts.detach().cpu().double().numpy(), lab.cpu().numpy(), dmap, Kd)
-    poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    searched: dict[int, np.ndarray] = {}  # class index -> its labelled depth pixels (mask)
-    models: dict[int, np.ndarray] = {}  # class index -> its model points
-    for i, c in enumerate(sel):
-        obj_id = int(cls_to_obj[c])
-        R_i, t_i = R_np[i], t_np[i]
-        if (icp or search) and model_points is not None and obj_id in model_points:
-            mpts = models[i] = np.asarray(model_points[obj_id], dtype=np.float64)
-            if search and dense is not None:
-                searched[i] = (dense[1] == c) & np.isfinite(dense[0]).all(axis=1)
-                obs = dense[0][searched[i]]  # labelled depth pixels
-            else:
-                obs = pts[idx[i][mask[i]]].detach().cpu().double().numpy()  # segmented points
-                obs = obs[np.isfinite(obs).all(axis=1)]
-            if search:  # dmap, Kd: None without a depth image
-                R_i, t_i = _search_then_icp(
-                    mpts, obs, R_i, t_i, dmap, Kd, icp_max_iters, icp_max_corr_dist
-                )
-            else:
-                R_i, t_i, _ = icp_refine(
-                    mpts, obs, R_i, t_i, max_iters=icp_max_iters,
-                    max_corr_dist=icp_max_corr_dist, direction="observed_to_model",
-                )  # fmt: skip
-        poses[i] = (R_i, t_i)
-    if scene_consistency and len(searched) > 1 and dense is not None:
-        # 6. Scene consistency: points another object's pose explains (and their own does
-        # not) are released from an object; objects that lose enough points search again.
-        from so3pose.geometry.pose_search import explained_points, release_explained
-
-        cand = np.flatnonzero(np.logical_or.reduce(list(searched.values())))  # labelled pixels
-        obs_cand = dense[0][cand]
-        labelled = {i: m[cand] for i, m in searched.items()}
-        explained = {
-            i: explained_points(models[i], *poses[i], obs_cand, SCENE_EXPLAINED_DIST)
-            for i in searched
-        }
-        for i, kept in release_explained(labelled, explained).items():
-            n_before = int(labelled[i].sum())
-            if n_before - int(kept.sum()) >= SCENE_MIN_RELEASED * n_before and kept.sum() >= 3:
-                poses[i] = _search_then_icp(
-                    models[i], obs_cand[kept], *poses[i], dmap, Kd, icp_max_iters,
-                    icp_max_corr_dist,
-                )  # fmt: skip
+        labelled = label_depth(pts, inp.labels, depth, K_depth)
+    for i, model in models.items():
+        poses[i] = refine_pose(model, observed_points(pts, groups, i, labelled), *poses[i],
+                               search=search, labelled=labelled, icp_max_iters=icp_max_iters,
+                               icp_max_corr_dist=icp_max_corr_dist)  # fmt: skip
+    if scene_consistency and labelled is not None:
+        poses = release_and_search_again(poses, models, groups.classes, labelled,
+                                         icp_max_iters=icp_max_iters,
+                                         icp_max_corr_dist=icp_max_corr_dist)  # fmt: skip
     return [
-        PoseHypothesis(int(cls_to_obj[c]), np.array(poses[i][0]), np.array(poses[i][1]),
-                       float(score_np[i]))
-        for i, c in enumerate(sel)
-    ]  # fmt: skip
+        PoseHypothesis(o, np.array(R_i), np.array(t_i), float(s))
+        for o, (R_i, t_i), s in zip(objs, poses, score, strict=True)
+    ]
 
 
 def _search_then_icp(
