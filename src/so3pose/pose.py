@@ -2,7 +2,8 @@
 
 Pipeline of one frame (DESIGN §3, "Pose from votes"), :func:`poses_from_outputs`, for each class
 ``c`` present with at least ``min_points`` points (class 0 is background and never posed;
-:func:`check_outputs` and :func:`group_by_class` come first); each step is a function of its own:
+:func:`check_outputs` and :func:`group_by_class` come first); each step is a function of its own,
+those of steps 4-6 in :mod:`so3pose.pose_refine`:
 
 1. centre votes ``p - ctr_ofst`` of the class's points -> main mode (:func:`so3pose.voting.
    mean_shift`); the points whose centre vote lies within the inlier radius of that mode are the
@@ -13,21 +14,21 @@ Pipeline of one frame (DESIGN §3, "Pose from votes"), :func:`poses_from_outputs
 3. ``R, t = fit_rigid(model keypoints, voted keypoints)`` over the K + 1 points (K keypoints,
    centre last), least squares (SVD, reflection-corrected), in float64
    (:func:`fit_keypoint_poses`; the score: :func:`pose_scores`);
-4. optionally ICP of model points against all the points segmented as ``c`` (:func:`refine_pose`
-   on :func:`observed_points`);
+4. optionally ICP of model points against all the points segmented as ``c``
+   (:func:`~so3pose.pose_refine.refine_pose` on :func:`observed_points`);
 5. optionally (``search=True``) the model-based multi-start ICP of
    :func:`so3pose.geometry.pose_search.search_pose` around the pose of step 3, on the depth
    pixels near the points segmented as ``c`` (each valid depth pixel takes the label of the
    nearest sampled point within ``DENSE_LABEL_DIST``: :func:`label_depth`), then ICP on them
-   (:func:`refine_pose` with ``search``). It does not use the network beyond steps 1-3, so
-   results must name it (``--search``);
+   (:func:`~so3pose.pose_refine.refine_pose` with ``search``). It does not use the network
+   beyond steps 1-3, so results must name it (``--search``);
 6. with the search on a depth image and several objects, scene consistency: a depth pixel
    labelled as one object that another object's searched pose explains (within 1 cm) and its
    own does not is released from it (:func:`so3pose.geometry.pose_search.release_explained`;
    segmentation errors sit at the contacts between objects); an object that loses at least 3 %
    of its pixels so is searched again from its pose, on the rest. On 60 held-out demo renders
    this lifted the search from 85.5 to 86.8 % ADD(-S)-0.1d (docs/accuracy.md;
-   :func:`release_and_search_again`).
+   :func:`~so3pose.pose_refine.release_and_search_again`).
 
 All classes and keypoints of a frame are voted in two batched mean-shift calls (centres, then
 all keypoints of all classes); everything stays on the device of ``points`` until the final 3x3
@@ -50,7 +51,12 @@ from torch import Tensor
 
 from so3pose.errors import So3poseError
 from so3pose.geometry import fit_rigid
-from so3pose.geometry import icp as icp_refine
+from so3pose.pose_refine import (
+    LabelledDepth,
+    labelled_pixels,
+    refine_pose,
+    release_and_search_again,
+)
 from so3pose.voting import DEFAULT_BANDWIDTH, mean_shift
 
 DEFAULT_MIN_POINTS = 3
@@ -65,16 +71,6 @@ DENSE_LABEL_DIST = 0.04
 twice the spacing of the network's 1024 points over a 240x320 demo frame at 0.6-0.8 m (1.5-2 cm):
 at 1.5 cm, a quarter of the object pixels stayed unlabelled, most at the object's borders and
 thin parts (0.77 recall, 0.98 precision on 15 demo test frames; 4 cm: 0.95 and 0.98)."""
-SEARCH_OBSERVED = 150
-"""Observed points per object given to the pose search (evenly subsampled)."""
-SEARCH_MODEL = 500
-"""Model points per object used by the search's coarse stage and score (evenly subsampled)."""
-SCENE_EXPLAINED_DIST = 0.01
-"""Step 6: a depth point is explained by a posed model within this distance (m); the search's
-own inlier distance."""
-SCENE_MIN_RELEASED = 0.03
-"""Step 6: an object searches again when at least this fraction of its labelled depth pixels
-was released (other objects' poses explain them, its own does not)."""
 
 
 def dense_labels(
@@ -421,22 +417,6 @@ def pose_scores(groups: ClassPoints, n_inliers: Tensor, seg_probs: Any, n: int) 
     return mean_prob * n_inliers.to(torch.float64) / n_pts
 
 
-class LabelledDepth(NamedTuple):
-    """A depth image whose valid pixels carry the labels of the nearest sampled points.
-
-    Attributes:
-        points: (M, 3) float64 back-projected valid depth pixels, camera frame, metres.
-        labels: (M,) int64 class of the nearest sampled point within ``DENSE_LABEL_DIST``, else 0.
-        depth: (H, W) float64 depth, metres (0 = missing).
-        K: (3, 3) float64 intrinsics of ``depth``.
-    """
-
-    points: np.ndarray
-    labels: np.ndarray
-    depth: np.ndarray
-    K: np.ndarray
-
-
 def label_depth(points: Tensor, labels: Tensor, depth: Any, K_depth: Any) -> LabelledDepth:
     """Step 5's observations: the depth pixels, labelled from the sampled points.
 
@@ -453,11 +433,6 @@ def label_depth(points: Tensor, labels: Tensor, depth: Any, K_depth: Any) -> Lab
         points.detach().cpu().double().numpy(), labels.cpu().numpy(), dmap, Kd
     )
     return LabelledDepth(dense, lab, dmap, Kd)
-
-
-def labelled_pixels(labelled: LabelledDepth, c: int) -> np.ndarray:
-    """(M,) bool: the finite depth points of ``labelled`` that carry the label ``c``."""
-    return (labelled.labels == c) & np.isfinite(labelled.points).all(axis=1)
 
 
 def observed_points(
@@ -477,85 +452,6 @@ def observed_points(
         return labelled.points[labelled_pixels(labelled, groups.classes[i])]
     obs = points[groups.idx[i][groups.mask[i]]].detach().cpu().double().numpy()
     return obs[np.isfinite(obs).all(axis=1)]
-
-
-def refine_pose(
-    model: np.ndarray,
-    observed: np.ndarray,
-    R: np.ndarray,
-    t: np.ndarray,
-    *,
-    search: bool,
-    labelled: LabelledDepth | None,
-    icp_max_iters: int,
-    icp_max_corr_dist: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Step 4 (ICP) or, with ``search``, step 5 (the pose search, then ICP) for one object.
-
-    Args:
-        model: (P, 3) model points, object frame, metres; observed: (M, 3) camera frame, metres
-            (:func:`observed_points`); R: (3, 3), t: (3,) the pose to start from.
-        labelled: the search scores free space on its depth image (None: on the points only).
-        icp_max_iters, icp_max_corr_dist: ICP settings (metres).
-
-    Returns:
-        The refined ``R (3, 3), t (3,)``, ``x_cam = R @ x_obj + t``.
-    """
-    if search:
-        depth, K = (labelled.depth, labelled.K) if labelled is not None else (None, None)
-        return _search_then_icp(model, observed, R, t, depth, K, icp_max_iters, icp_max_corr_dist)
-    R, t, _ = icp_refine(
-        model, observed, R, t, max_iters=icp_max_iters, max_corr_dist=icp_max_corr_dist,
-        direction="observed_to_model",
-    )  # fmt: skip
-    return R, t
-
-
-def release_and_search_again(
-    poses: list[tuple[np.ndarray, np.ndarray]],
-    models: Mapping[int, np.ndarray],
-    classes: list[int],
-    labelled: LabelledDepth,
-    *,
-    icp_max_iters: int,
-    icp_max_corr_dist: float,
-) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Step 6: scene consistency of the searched objects of one depth image.
-
-    A labelled depth pixel that another object's pose explains (within ``SCENE_EXPLAINED_DIST``)
-    and its own does not is released from it (:func:`so3pose.geometry.pose_search.
-    release_explained`); an object that loses at least ``SCENE_MIN_RELEASED`` of its pixels so
-    (and keeps 3) is searched again from its pose, on the rest. Fewer than two objects: no-op.
-
-    Args:
-        poses: per class index, the searched ``(R (3, 3), t (3,))``.
-        models: class index -> (P, 3) model points, object frame, metres (the searched objects).
-        classes: the posed classes (index -> class); labelled: the labelled depth image.
-        icp_max_iters, icp_max_corr_dist: ICP settings (metres).
-
-    Returns:
-        The poses, those searched again replaced.
-    """
-    from so3pose.geometry.pose_search import explained_points, release_explained
-
-    searched = {i: labelled_pixels(labelled, classes[i]) for i in models}
-    if len(searched) < 2:
-        return poses
-    cand = np.flatnonzero(np.logical_or.reduce(list(searched.values())))  # labelled pixels
-    obs_cand = labelled.points[cand]
-    mine = {i: m[cand] for i, m in searched.items()}
-    explained = {
-        i: explained_points(models[i], *poses[i], obs_cand, SCENE_EXPLAINED_DIST) for i in searched
-    }
-    poses = list(poses)
-    for i, kept in release_explained(mine, explained).items():
-        n_before = int(mine[i].sum())
-        if n_before - int(kept.sum()) >= SCENE_MIN_RELEASED * n_before and kept.sum() >= 3:
-            poses[i] = _search_then_icp(
-                models[i], obs_cand[kept], *poses[i], labelled.depth, labelled.K, icp_max_iters,
-                icp_max_corr_dist,
-            )  # fmt: skip
-    return poses
 
 
 def poses_from_outputs(
@@ -585,7 +481,9 @@ def poses_from_outputs(
 
     The steps of the module docstring: :func:`check_outputs`, :func:`group_by_class`, then
     :func:`vote_centres` (1), :func:`vote_keypoints` (2), :func:`fit_keypoint_poses` (3) and
-    :func:`pose_scores`, :func:`refine_pose` (4 or 5) and :func:`release_and_search_again` (6).
+    :func:`pose_scores`; :func:`label_depth`, :func:`observed_points`, then
+    :func:`~so3pose.pose_refine.refine_pose` (4 or 5) and
+    :func:`~so3pose.pose_refine.release_and_search_again` (6).
 
     Args:
         points: (N, 3) observed points, camera frame, metres (not centred).
@@ -649,30 +547,6 @@ def poses_from_outputs(
         PoseHypothesis(o, np.array(R_i), np.array(t_i), float(s))
         for o, (R_i, t_i), s in zip(objs, poses, score, strict=True)
     ]
-
-
-def _search_then_icp(
-    mpts: np.ndarray,
-    obs: np.ndarray,
-    R: np.ndarray,
-    t: np.ndarray,
-    dmap: np.ndarray | None,
-    Kd: np.ndarray | None,
-    icp_max_iters: int,
-    icp_max_corr_dist: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Step 5 for one object: the pose search on ``obs (M, 3)`` from ``R, t``, then ICP."""
-    from so3pose.geometry.pose_search import even_subset, search_pose
-
-    R, t, _ = search_pose(
-        even_subset(mpts, SEARCH_MODEL), even_subset(obs, SEARCH_OBSERVED), R, t, dmap, Kd,
-        max_corr_dist=icp_max_corr_dist,
-    )  # fmt: skip
-    R, t, _ = icp_refine(
-        mpts, even_subset(obs, 2 * SEARCH_OBSERVED), R, t, max_iters=icp_max_iters,
-        max_corr_dist=icp_max_corr_dist, direction="observed_to_model",
-    )  # fmt: skip
-    return R, t
 
 
 def batch_item(batch: Mapping[str, Any], b: int) -> dict[str, Any]:
