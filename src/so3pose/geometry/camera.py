@@ -108,6 +108,13 @@ def backproject_depth(depth: Any, K: Any) -> tuple[np.ndarray, np.ndarray]:
             ``x = (u + 0.5 - cx) / fx * z`` (plus the skew term when ``K[0, 1] != 0``).
         pix_idx: (M,) int64 flat pixel indices ``v * W + u``, increasing (rows of ``pts_cam``
             are ordered by it).
+
+    Example:
+        >>> depth = np.zeros((2, 3))
+        >>> depth[1, 2] = 2.0  # one valid pixel: column u = 2, row v = 1, 2 m away
+        >>> K = np.array([[1.0, 0.0, 1.5], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]])
+        >>> backproject_depth(depth, K)  # its ray passes the pixel centre (2.5, 1.5)
+        (array([[2., 1., 2.]]), array([5]))
     """
     d = _check_depth(depth)
     pix_idx = np.flatnonzero(d > 0).astype(np.int64)
@@ -159,6 +166,12 @@ def project_points(pts_cam: Any, K: Any) -> Any:
 
     Convention: points with Z <= 0 (behind the camera) give meaningless or non-finite
     coordinates; mask them (``pts_cam[..., 2] > 0``) before use.
+
+    Example:
+        >>> K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+        >>> xy = project_points(np.array([[0.25, -0.125, 1.0]]), K)
+        >>> xy, np.floor(xy).astype(int)  # continuous coordinates, and the pixel (u, v)
+        (array([[445. , 177.5]]), array([[445, 177]]))
     """
     check_shape(pts_cam, "*batch N 3", "pts_cam")
     check_shape(K, "*batch 3 3", "K")

@@ -38,6 +38,14 @@ def check_shape(x: Any, spec: str, name: str, dims: dict[str, int] | None = None
 
     Raises:
         So3poseError: when ``x`` has no shape, the wrong number of dims, or a mismatching size.
+
+    Example:
+        >>> check_shape(np.zeros((4, 100, 3)), "*batch N 3", "pts")
+        {'N': 100}
+        >>> check_shape(np.zeros((100, 2)), "N 3", "pts")
+        Traceback (most recent call last):
+            ...
+        so3pose.errors.So3poseError: pts: expected shape (N, 3), got (100, 2)
     """
     if dims is None:
         dims = {}
@@ -82,6 +90,10 @@ def is_rotation_matrix(R: Any, atol: float = 1e-6) -> bool:
     Returns:
         True when ``R`` has shape (*batch, 3, 3), is finite, and all matrices are rotations.
         An empty batch gives True.
+
+    Example:
+        >>> is_rotation_matrix(np.eye(3)), is_rotation_matrix(np.diag([1.0, 1.0, -1.0]))
+        (True, False)
     """
     if hasattr(R, "detach"):
         R = R.detach().cpu().numpy()

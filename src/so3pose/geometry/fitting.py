@@ -47,6 +47,14 @@ def fit_rigid(src: Any, dst: Any, weights: Any = None) -> tuple[Any, Any]:
     Notes:
         With fewer than 3 non-collinear points the rotation is not unique; a valid rotation
         that attains the minimum is still returned.
+
+    Example:
+        >>> from so3pose.geometry import rotvec_to_rotmat
+        >>> src = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+        >>> R_true = rotvec_to_rotmat([0.0, 0.0, np.pi / 2])
+        >>> R, t = fit_rigid(src, src @ R_true.T + [0.1, 0.2, 0.3])
+        >>> bool(np.allclose(R, R_true)), t.round(12)
+        (True, array([0.1, 0.2, 0.3]))
     """
     if isinstance(src, torch.Tensor) or isinstance(dst, torch.Tensor):
         return _fit_rigid_torch(src, dst, weights)

@@ -104,6 +104,15 @@ def normals_from_depth(depth: Any, K: Any, max_rel_jump: float = 0.05, step: int
         (H, W, 3) float32 unit normals, camera frame, oriented towards the camera
         (``dot(n, p) <= 0`` for the pixel's point ``p``); (0, 0, 0) where the depth is missing
         or no usable neighbour exists along rows or along columns. Never NaN.
+
+    Example:
+        >>> K = np.array([[100.0, 0.0, 2.0], [0.0, 100.0, 1.5], [0.0, 0.0, 1.0]])
+        >>> depth = np.full((3, 4), 2.0)  # a wall 2 m in front of the camera
+        >>> depth[:, 3] = 0.0  # the last column has no depth
+        >>> normals_from_depth(depth, K)[..., 2]  # z of the normals: towards the camera
+        array([[-1., -1., -1.,  0.],
+               [-1., -1., -1.,  0.],
+               [-1., -1., -1.,  0.]], dtype=float32)
     """
     if not isinstance(step, (int, np.integer)) or step < 1:
         raise So3poseError(f"step: expected a positive int, got {step!r}")

@@ -54,7 +54,12 @@ __all__ = [
 
 
 def even_subset(x: np.ndarray, n: int) -> np.ndarray:
-    """At most ``n`` rows of ``x``, evenly strided (deterministic; all if ``len(x) <= n``)."""
+    """At most ``n`` rows of ``x``, evenly strided (deterministic; all if ``len(x) <= n``).
+
+    Example:
+        >>> even_subset(np.arange(10), 4)
+        array([0, 3, 6, 9])
+    """
     if len(x) <= n:
         return x
     return x[np.linspace(0, len(x) - 1, n).round().astype(np.int64)]

@@ -68,6 +68,10 @@ def skew(v: Any) -> Any:
 
     Returns:
         (*batch, 3, 3) skew-symmetric matrices, same backend as ``v``.
+
+    Example:
+        >>> skew([1.0, 2.0, 3.0]) @ [0.0, 0.0, 1.0]  # cross((1, 2, 3), (0, 0, 1))
+        array([ 2., -1.,  0.])
     """
     v = _float(v)
     check_shape(v, "*batch 3", "v")
@@ -87,6 +91,13 @@ def unitquat_to_rotmat(q: Any) -> Any:
         (*batch, 3, 3) rotation matrices, same backend/dtype as ``q``.
 
     Convention: scalar-first (w, x, y, z); scipy's ``Rotation.from_quat`` is (x, y, z, w).
+
+    Example:
+        >>> q = [np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)]  # 90 degrees about z
+        >>> unitquat_to_rotmat(q).round(12) + 0.0
+        array([[ 0., -1.,  0.],
+               [ 1.,  0.,  0.],
+               [ 0.,  0.,  1.]])
     """
     q = _float(q)
     check_shape(q, "*batch 4", "q")
@@ -113,6 +124,10 @@ def rotmat_to_unitquat(R: Any) -> Any:
 
     Returns:
         (*batch, 4) unit quaternions, scalar first, same backend/dtype as ``R``.
+
+    Example:
+        >>> rotmat_to_unitquat(np.diag([1.0, -1.0, -1.0]))  # 180 degrees about x: (w, x, y, z)
+        array([0., 1., 0., 0.])
     """
     R = _float(R)
     check_shape(R, "*batch 3 3", "R")
@@ -154,6 +169,13 @@ def rotvec_to_rotmat(rotvec: Any) -> Any:
 
     Returns:
         (*batch, 3, 3) rotation matrices, same backend/dtype as ``rotvec``.
+
+    Example:
+        >>> R = rotvec_to_rotmat([0.0, 0.0, np.pi / 2])  # 90 degrees about z
+        >>> (R @ [1.0, 0.0, 0.0]).round(12) + 0.0  # the x axis turns into the y axis
+        array([0., 1., 0.])
+        >>> rotvec_to_rotmat(torch.zeros(5, 3)).shape  # batch dims, torch in, torch out
+        torch.Size([5, 3, 3])
     """
     rotvec = _float(rotvec)
     check_shape(rotvec, "*batch 3", "rotvec")
@@ -181,6 +203,10 @@ def rotmat_to_rotvec(R: Any) -> Any:
 
     Returns:
         (*batch, 3) rotation vectors in radians, same backend/dtype as ``R``.
+
+    Example:
+        >>> rotmat_to_rotvec(rotvec_to_rotmat([0.1, -0.2, 0.3])).round(12)
+        array([ 0.1, -0.2,  0.3])
     """
     q = rotmat_to_unitquat(R)
     w, v = q[..., :1], q[..., 1:]
@@ -207,6 +233,11 @@ def geodesic_angle(R1: Any, R2: Any) -> Any:
 
     Returns:
         (*batch,) angles in radians (numpy array or tensor; a 0-d array for single matrices).
+
+    Example:
+        >>> R = rotvec_to_rotmat([0.3, 0.0, 0.4])  # 0.5 rad about the axis (0.6, 0, 0.8)
+        >>> round(float(geodesic_angle(np.eye(3), R)), 12)
+        0.5
     """
     R1, R2 = _float(R1), _float(R2)
     if isinstance(R1, torch.Tensor) != isinstance(R2, torch.Tensor):  # mixed: use torch

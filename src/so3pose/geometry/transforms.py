@@ -39,6 +39,11 @@ def transform_points(R: Any, t: Any, pts: Any) -> Any:
 
     Returns:
         (*batch, N, 3) points in the target frame (e.g. ``pts_cam``).
+
+    Example:
+        >>> R_cam_obj = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # z, 90°
+        >>> transform_points(R_cam_obj, [0.0, 0.0, 1.0], [[1.0, 0.0, 0.0]])  # pts_obj -> pts_cam
+        array([[0., 1., 1.]])
     """
     like = next((a for a in (pts, R, t) if isinstance(a, torch.Tensor)), None)
     R, t, pts = (_as(a, like) for a in (R, t, pts))
@@ -57,6 +62,15 @@ def invert_pose(R: Any, t: Any) -> tuple[Any, Any]:
 
     Returns:
         (R_inv (*batch, 3, 3), t_inv (*batch, 3)).
+
+    Example:
+        >>> R_a_b = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+        >>> R_b_a, t_b_a = invert_pose(R_a_b, [0.1, 0.2, 0.3])
+        >>> t_b_a.round(12) + 0.0
+        array([-0.2,  0.1, -0.3])
+        >>> R, t = compose_poses(R_a_b, [0.1, 0.2, 0.3], R_b_a, t_b_a)  # T_a_b ∘ T_b_a
+        >>> bool(np.allclose(R, np.eye(3)) and np.allclose(t, 0.0))
+        True
     """
     like = R if isinstance(R, torch.Tensor) else t
     R, t = _as(R, like), _as(t, like)
@@ -91,7 +105,15 @@ def compose_poses(R1: Any, t1: Any, R2: Any, t2: Any) -> tuple[Any, Any]:
 
 
 def pose_to_matrix(R: Any, t: Any) -> Any:
-    """Homogeneous (*batch, 4, 4) matrices ``[[R, t], [0, 0, 0, 1]]`` from R (*batch, 3, 3), t."""
+    """Homogeneous (*batch, 4, 4) matrices ``[[R, t], [0, 0, 0, 1]]`` from R (*batch, 3, 3), t.
+
+    Example:
+        >>> pose_to_matrix(np.eye(3), [1.0, 2.0, 3.0])
+        array([[1., 0., 0., 1.],
+               [0., 1., 0., 2.],
+               [0., 0., 1., 3.],
+               [0., 0., 0., 1.]])
+    """
     like = R if isinstance(R, torch.Tensor) else t
     R, t = _as(R, like), _as(t, like)
     check_shape(R, "*batch 3 3", "R")
