@@ -1,14 +1,14 @@
 """Can the VN encoder learn keypoint offsets from object-centred crops of the demo renders?
 
-Usage::
+Usage (``build --help``, ``train --help`` list the options)::
 
-    python learn_crops.py build DATASET N_FRAMES crops.npz     # as run: ds2 2000
-    CROP_POINTS=1024 python learn_crops.py build ...           # denser crops
-    python learn_crops.py train crops.npz STEPS [BATCH] [POINTS] # as run: 600 16 128
-    ONLY=5 python learn_crops.py train crops.npz 300 16 128      # one class (the mallet)
-    FGONLY=1 NONORM=1 ...                                        # object points only, no normals
-    SEGW=0 CONSTLR=1 ...              # no foreground loss, constant learning rate (learn_views)
-    VISMIN=0.95 ...                   # only instances at least 95 % visible
+    python learn_crops.py build DATASET N_FRAMES crops.npz      # as run: ds2 2000
+    python learn_crops.py build ... --crop-points 1024          # denser crops
+    python learn_crops.py train crops.npz STEPS [--batch 16] [--points 128]  # as run: 600
+    python learn_crops.py train crops.npz 300 --only 5          # one class (the mallet)
+    ... --fg-only --no-normals                                  # object points only, no normals
+    ... --seg-weight 0 --constant-lr  # no foreground loss, constant learning rate (learn_views)
+    ... --vis-min 0.95                # only instances at least 95 % visible
 
 ``build``: for every visible instance of the train split, two crops of 256 depth points within
 1.15 x half the diameter (+3 cm) of the ground-truth centre plus N(0, 2 cm) noise, centred on
@@ -19,8 +19,7 @@ offsets + 0.1 x BCE; Adam 1e-3 with cosine decay, one thread. Prints the mean ke
 every 50 batches and, per class, the validation L1 against "every keypoint at the centre".
 """
 
-import os
-import sys
+import argparse
 import time
 from pathlib import Path
 
@@ -40,7 +39,7 @@ from so3pose.nn.vn_encoder import VNPointEncoder
 
 
 def build(dataset: str, n_frames: int, out: str, M: int = 256, jitter: float = 0.02) -> None:
-    M = int(os.environ.get("CROP_POINTS", M))  # points stored per crop
+    """Write the crops of the first ``n_frames`` train frames (``M`` points each) to ``out``."""
     split = BopSplit(dataset, "train")
     info = bop.load_models_info(Path(dataset) / "models" / "models_info.json")
     ids = sorted(info)
@@ -73,17 +72,29 @@ def build(dataset: str, n_frames: int, out: str, M: int = 256, jitter: float = 0
     np.savez(out, **{k: np.stack(v) if k not in "CV" else np.array(v) for k, v in rows.items()})
 
 
-def train(cache: str, steps: int, B: int = 16, M: int = 128) -> None:
+def train(
+    cache: str,
+    steps: int,
+    B: int = 16,
+    M: int = 128,
+    only: list[int] | None = None,
+    vis_min: float | None = None,
+    seg_weight: float = 0.1,
+    constant_lr: bool = False,
+    fg_only: bool = False,
+    no_normals: bool = False,
+) -> None:
+    """Train on the crops of ``cache``: batches of ``B`` crops of ``M`` points (see module)."""
     torch.set_num_threads(1)
     torch.manual_seed(0)
     z = np.load(cache)
     P, Nn, FG, T, C = (torch.from_numpy(z[k]) for k in ("P", "N", "FG", "T", "C"))
     FG = FG.float()
-    if os.environ.get("VISMIN"):  # only crops of instances at least this visible
-        keep = torch.from_numpy(z["V"] >= float(os.environ["VISMIN"]))
+    if vis_min is not None:  # only crops of instances at least this visible
+        keep = torch.from_numpy(z["V"] >= vis_min)
         P, Nn, FG, T, C = P[keep], Nn[keep], FG[keep], T[keep], C[keep]
-    if os.environ.get("ONLY"):
-        keep = torch.isin(C, torch.tensor([int(x) for x in os.environ["ONLY"].split(",")]))
+    if only:
+        keep = torch.isin(C, torch.tensor(only))
         P, Nn, FG, T, C = P[keep], Nn[keep], FG[keep], T[keep], C[keep]
     n_val, n_cls, K1 = len(P) // 10, int(z["C"].max()) + 1, T.shape[1]
     enc = VNPointEncoder(k=16, channels=(24, 48, 48))
@@ -93,13 +104,12 @@ def train(cache: str, steps: int, B: int = 16, M: int = 128) -> None:
     mods = torch.nn.ModuleList([enc, e2i, head, seg])
     opt = torch.optim.Adam(mods.parameters(), lr=1e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
-    seg_weight = float(os.environ.get("SEGW", 0.1))
-    if os.environ.get("CONSTLR"):  # constant learning rate, as learn_views.py
+    if constant_lr:  # constant learning rate, as learn_views.py
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda _: 1.0)
     g = torch.Generator().manual_seed(0)
 
     def forward(ix: torch.Tensor, m: int):
-        if os.environ.get("FGONLY"):  # sample the object's own points only
+        if fg_only:  # sample the object's own points only
             w = FG[ix] + 1e-3 * torch.rand(FG[ix].shape, generator=g)
             sub = torch.multinomial(w, m, replacement=True, generator=g)
         else:
@@ -107,7 +117,7 @@ def train(cache: str, steps: int, B: int = 16, M: int = 128) -> None:
         b = torch.arange(len(ix))[:, None]
         p, n, fg, c = P[ix][b, sub], Nn[ix][b, sub], FG[ix][b, sub], C[ix]
         t = T[ix][b[:, :, None], torch.arange(K1)[None, :, None], sub[:, None]]
-        if os.environ.get("NONORM"):
+        if no_normals:
             n = n * 0
         f = enc(p, n, knn_idx=knn_indices(p, enc.graph_k))
         onehot = F.one_hot(c, n_cls).float()[:, :, None].expand(-1, -1, m)
@@ -140,8 +150,40 @@ def train(cache: str, steps: int, B: int = 16, M: int = 128) -> None:
                 print(f"class {c} val kp {l_kp.item():.4f} centre-only {base.item():.4f}")
 
 
-if __name__ == "__main__":
-    if sys.argv[1] == "build":
-        build(sys.argv[2], int(sys.argv[3]), sys.argv[4])
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("build", help="cut the crops of a rendered train split into a cache")
+    b.add_argument("dataset", help="BOP dataset folder with a train split")
+    b.add_argument("n_frames", type=int, help="first frames of the train split to use")
+    b.add_argument("out", help="output .npz cache")
+    b.add_argument("--crop-points", type=int, default=256, metavar="M",
+                   help="depth points stored per crop (256)")  # fmt: skip
+    t = sub.add_parser("train", help="train the VN encoder and head on a crop cache")
+    t.add_argument("cache", help="a .npz cache of build")
+    t.add_argument("steps", type=int, help="training steps")
+    t.add_argument("--batch", type=int, default=16, metavar="B", help="crops per batch (16)")
+    t.add_argument("--points", type=int, default=128, metavar="M",
+                   help="points sampled per crop (128)")  # fmt: skip
+    t.add_argument("--only", type=lambda v: [int(x) for x in v.split(",")], default=None,
+                   metavar="C[,C...]", help="only these classes (0-based index of the sorted "
+                   "object ids; 5: the mallet)")  # fmt: skip
+    t.add_argument("--vis-min", type=float, default=None, metavar="F",
+                   help="only crops of instances at least this visible (visib_fract)")  # fmt: skip
+    t.add_argument("--seg-weight", type=float, default=0.1, metavar="W",
+                   help="weight of the foreground BCE (0.1)")  # fmt: skip
+    t.add_argument("--constant-lr", action="store_true",
+                   help="constant learning rate instead of the cosine decay")  # fmt: skip
+    t.add_argument("--fg-only", action="store_true", help="sample the object's own points only")
+    t.add_argument("--no-normals", action="store_true", help="zero normals")
+    a = p.parse_args(argv)
+    if a.command == "build":
+        build(a.dataset, a.n_frames, a.out, M=a.crop_points)
     else:
-        train(sys.argv[2], int(sys.argv[3]), *(int(x) for x in sys.argv[4:]))
+        train(a.cache, a.steps, a.batch, a.points, only=a.only, vis_min=a.vis_min,
+              seg_weight=a.seg_weight, constant_lr=a.constant_lr, fg_only=a.fg_only,
+              no_normals=a.no_normals)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
