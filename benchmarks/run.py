@@ -222,6 +222,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
     The network, its inputs and the voting run on :data:`DEVICE`; point sampling, the kNN
     reference pairs and ICP on the CPU (as in ``Estimator``); ONNX Runtime on the CPU only.
     """
+    from so3pose.config import TrainConfig
     from so3pose.data.dataset import make_sample
     from so3pose.estimator import Estimator
     from so3pose.geometry import fit_rigid
@@ -241,6 +242,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
     if quick:
         image_scale = min(image_scale, 0.25)
     kp_model, cls_to_obj = keypoint_models(keypoints, obj_ids)
+    drop_plane = TrainConfig.drop_plane  # the sampling of runs trained at the defaults
     est = Estimator(
         model,
         obj_ids,
@@ -248,12 +250,14 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         model_points,
         n_points=n_points,
         image_scale=image_scale,
+        drop_plane=drop_plane,
         device=DEVICE,
     )
     rgb, depth, K = frame.rgb, frame.depth, frame.K
     # Outputs of a trained network (see the module docstring), for voting / fitting / ICP.
     rng = np.random.default_rng(0)
-    sample = make_sample(frame, obj_ids, keypoints, n_points, rng, image_scale)
+    sample = make_sample(frame, obj_ids, keypoints, n_points, rng, image_scale,
+                         drop_plane=drop_plane)  # fmt: skip
     outs = noisy_outputs(sample, rng)
     times: dict[str, dict[str, list[float]]] = {}
     pairs: list[tuple[str, dict, dict]] = []  # (optimisation, before, after), same run
@@ -416,6 +420,35 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         return poses_from_outputs(kp_model=kp_model, cls_to_obj=cls_to_obj, **outs)
 
     times["end to end (torch)"] = timed(lambda: end_to_end(model), repeats)
+    # Stage 2 (so3pose.stage2): a crop network per object on the frame's depth; untrained
+    # weights (the time does not depend on them), the noisy outputs' labels as stage 1's.
+    from so3pose.models.crop_nets import make_crop_net
+    from so3pose.stage2 import CropStage
+
+    crop_net = make_crop_net("vn", len(obj_ids), next(iter(kp_model.values())).shape[0])
+    stage2 = CropStage(crop_net.to(DEVICE), obj_ids,
+                       {o: kp_model[c] for c, o in cls_to_obj.items()}, 128)  # fmt: skip
+    s2_batch = est.frame_batch(rgb, depth, K, with_depth=True)
+    n_cls = len(obj_ids) + 1
+    s2_out = {
+        "seg_logits": torch.nn.functional.one_hot(outs["labels"], n_cls).T[None].float(),
+        "kp_ofst": outs["kp_ofst"][None],
+        "ctr_ofst": outs["ctr_ofst"][None],
+    }
+
+    def run_stage2():
+        return stage2.refine(s2_batch, s2_out, cls_to_obj, image_scale, kp_model)
+
+    times["stage 2"] = timed(run_stage2, repeats)
+
+    def end_to_end_stage2(network):
+        b = est.frame_batch(rgb, depth, K, with_depth=True)
+        with torch.inference_mode():
+            network(b)
+        stage2.refine(b, s2_out, cls_to_obj, image_scale, kp_model)
+        return poses_from_outputs(kp_model=kp_model, cls_to_obj=cls_to_obj, **outs)
+
+    times["end to end + stage 2"] = timed(lambda: end_to_end_stage2(model), repeats)
     if "onnx" in backends and DEVICE.type == "cpu":
         from so3pose.runtime_onnx import OnnxNetwork
 
@@ -603,6 +636,8 @@ LATENCY_ROWS = (
     ("network (torch, AMP)", "network, torch eager + autocast"),
     ("network (onnx)", "network, ONNX Runtime"),
     ("end to end (torch)", "end to end, torch (no ICP)"),
+    ("stage 2", "stage 2 (crop network, 5 objects)"),
+    ("end to end + stage 2", "end to end + stage 2, torch"),
     ("end to end (onnx)", "end to end, ONNX Runtime (no ICP)"),
 )
 

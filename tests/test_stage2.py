@@ -29,16 +29,19 @@ def _scene():
 
 
 class _Exact(torch.nn.Module):
-    """A 'crop network' that knows the object's pose: exact offsets to its keypoints."""
+    """A 'crop network' that knows the object's pose: exact offsets to its keypoints.
 
-    def __init__(self, kp_cam_minus_centre):
+    ``kp()`` returns the (B, K' + 1, 3) keypoints of the B crops of the call, each in its crop's
+    centred frame."""
+
+    def __init__(self, kp):
         super().__init__()
-        self.kp = kp_cam_minus_centre  # set per call by the test
+        self.kp = kp
         self.n_classes, self.n_out = 2, 4
         self.dummy = torch.nn.Parameter(torch.zeros(1))
 
     def forward(self, points, normals, rgb, cls):
-        return points[:, None] - self.kp()[None, :, None]
+        return points[:, None] - self.kp()[:, :, None]
 
 
 def _stage(net, kp2):
@@ -75,14 +78,15 @@ def test_refine_writes_exact_votes_for_stage_1_keypoints():
     t = np.array([-0.12, 0.0, 0.78])
     kp2 = rng.normal(0, 0.05, (4, 3))  # the crop stage's own keypoints (centre last)
     kp1 = np.r_[rng.normal(0, 0.05, (5, 3)), np.zeros((1, 3))]  # stage 1's: other ones
-    holder = {}
-    net = _Exact(lambda: torch.as_tensor(transform_points(R, t, kp2) - holder["centre"]).float())
+    holder = {"centres": []}
+    kp_cam = transform_points(R, t, kp2)
+    net = _Exact(lambda: torch.as_tensor(np.stack([kp_cam - c for c in holder["centres"]])).float())
     stage = _stage(net, kp2)
     orig_crop = stage._crop
 
     def crop(*a):
         out = orig_crop(*a)
-        holder["centre"] = out[4]
+        holder["centres"].append(out[4])
         return out
 
     stage._crop = crop
@@ -117,15 +121,19 @@ def test_too_few_pixels_keep_stage_1_and_are_counted():
     labels[far] = 2  # class 2 is now two stray wall points
     labels[labels == 2] = 0
     labels[far] = 2
-    stage = _stage(_Exact(lambda: torch.zeros(4, 3)), np.zeros((4, 3)))
+    stage = _stage(_Exact(lambda: torch.zeros(1, 4, 3)), np.zeros((4, 3)))
     n = len(pts)
     outputs = {
         "seg_logits": torch.nn.functional.one_hot(torch.as_tensor(labels), 3).T[None].float(),
         "kp_ofst": torch.randn(1, 5, n, 3),
         "ctr_ofst": torch.zeros(1, 1, n, 3),
     }
-    batch = {"depth": torch.as_tensor(d)[None].float(), "K_depth": torch.as_tensor(K)[None],
-             "rgb": torch.zeros(1, 3, H, W), "points": torch.as_tensor(pts)[None].float()}  # fmt: skip
+    batch = {
+        "depth": torch.as_tensor(d)[None].float(),
+        "K_depth": torch.as_tensor(K)[None],
+        "rgb": torch.zeros(1, 3, H, W),
+        "points": torch.as_tensor(pts)[None].float(),
+    }
     kp1 = np.zeros((6, 3))
     kp1[0, 0] = 0.001  # a radius of 1.15 mm: fewer than MIN_CROP_POINTS pixels
     out = stage.refine(batch, outputs, {1: 11, 2: 12}, 1.0, {1: kp1, 2: kp1})

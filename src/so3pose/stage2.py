@@ -38,7 +38,8 @@ import torch
 from scipy.spatial import cKDTree
 
 from so3pose.errors import So3poseError
-from so3pose.geometry import backproject_pixels, fit_rigid, normals_at_pixels
+from so3pose.geometry import fit_rigid, normals_at_pixels
+from so3pose.geometry.camera import _backproject  # depth checked once per frame by the caller
 
 __all__ = ["MIN_CROP_POINTS", "CropStage", "load_crop_stage", "save_crop_stage", "stage2_file"]
 
@@ -100,13 +101,15 @@ class CropStage:
         c: int,
         centre: np.ndarray,
         radius: float,
+        tree: cKDTree | None = None,
     ) -> np.ndarray:
         """(M,) flat pixel indices of class ``c``'s object (step 1 of the module docstring).
 
         Args:
             depth: (H, W) metres; K: (3, 3); points: (N, 3) sampled points, camera frame;
             labels: (N,) their classes (0 = background); c: the class; centre: (3,) stage 1's
-            centre of the object, camera frame; radius: the ball's radius, metres.
+            centre of the object, camera frame; radius: the ball's radius, metres; tree: a
+            ``cKDTree(points)`` to reuse.
         """
         H, W = depth.shape
         z = float(centre[2])
@@ -124,19 +127,19 @@ class CropStage:
         pix = ((vv + v0) * W + (uu + u0)).astype(np.int64)
         if len(pix) == 0:
             return pix
-        pts = backproject_pixels(depth, K, pix)
+        pts = _backproject(depth, K, pix)
         inside = np.linalg.norm(pts - centre, axis=1) <= radius
         pix, pts = pix[inside], pts[inside]
         if len(pix) == 0:
             return pix
-        dist, nearest = cKDTree(points).query(pts)
+        dist, nearest = (tree if tree is not None else cKDTree(points)).query(pts)
         return pix[(dist <= self.max_link) & (labels[np.minimum(nearest, len(labels) - 1)] == c)]
 
     def _crop(self, depth, K, rgb, image_scale, pix, rng):
         """Centred crop (n, 3), normals, colours (n, 3) in [0, 1], its points and centre."""
         from so3pose.data.sampling import choose_indices, scale_pixel_index
 
-        pts = backproject_pixels(depth, K, pix)
+        pts = _backproject(depth, K, pix)
         centre = pts.mean(axis=0)
         pick = choose_indices(len(pix), self.n_points, rng)
         sel = pix[pick]
@@ -184,6 +187,8 @@ class CropStage:
             rgb = batch["rgb"][b].cpu().numpy()
             points = batch["points"][b].cpu().numpy().astype(np.float64)
             labels = labels_all[b]
+            tree = cKDTree(points)
+            crops = []  # (class, object, sampled point indices, crop)
             for c in np.unique(labels):
                 obj = cls_to_obj.get(int(c))
                 if c == 0 or obj is None or obj not in self.obj_ids:
@@ -194,18 +199,26 @@ class CropStage:
                 kp = np.asarray(kp_model[int(c)], np.float64)
                 radius = self.radius_margin * float(np.linalg.norm(kp - kp[-1], axis=1).max())
                 pix = self.object_pixels(depth, K, points, labels, int(c),
-                                         centre_1[0].numpy(), radius)  # fmt: skip
+                                         centre_1[0].numpy(), radius, tree)  # fmt: skip
                 if len(pix) < MIN_CROP_POINTS:
                     self.n_skipped += 1
                     continue
                 self.n_crops += 1
-                q, nrm, col, p_cam, centre = self._crop(depth, K, rgb, image_scale, pix, rng)
-                as_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)[None]  # noqa: E731
-                cls = torch.tensor([self.obj_ids.index(obj)], device=device)
-                off = self.net(as_t(q), as_t(nrm), as_t(col), cls)[0].double().cpu().numpy()
+                crops.append((int(c), obj, idx, self._crop(depth, K, rgb, image_scale, pix, rng)))
+            if not crops:
+                continue
+            # one forward pass over the frame's crops (all of n_points points)
+            q, nrm, col = (
+                torch.as_tensor(np.stack([cr[3][i] for cr in crops]), dtype=torch.float32,
+                                device=device)
+                for i in range(3)
+            )  # fmt: skip
+            cls = torch.tensor([self.obj_ids.index(cr[1]) for cr in crops], device=device)
+            offsets = self.net(q, nrm, col, cls).double().cpu().numpy()
+            for (c, obj, idx, (_, _, _, p_cam, _)), off in zip(crops, offsets, strict=True):
                 own_votes = torch.as_tensor(p_cam[None] - off).transpose(0, 1)  # (n, K'+1, 3)
                 R, t = fit_rigid(torch.as_tensor(self.keypoints[obj]), own_votes)  # per point
-                kp1 = torch.as_tensor(np.asarray(kp_model[int(c)], np.float64))
+                kp1 = torch.as_tensor(np.asarray(kp_model[c], np.float64))
                 votes = (torch.einsum("nij,kj->kni", R, kp1) + t[None]).numpy()  # (K+1, n, 3)
                 _, near = cKDTree(p_cam).query(points[idx])
                 new = points[idx][None] - votes[:, near]  # (K+1, M, 3) offsets of the samples
