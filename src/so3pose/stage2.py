@@ -71,8 +71,8 @@ class CropStage:
         keypoints: Mapping[int, np.ndarray],
         n_points: int,
         candidate: str = "vn",
-        radius_margin: float = 1.15,
-        max_link: float = 0.02,
+        radius_margin: float = 1.6,
+        max_link: float = 0.04,
         seed: int = 0,
     ) -> None:
         self.net = net.eval()
