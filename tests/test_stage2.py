@@ -54,7 +54,7 @@ def test_object_pixels_against_brute_force():
     centre, radius = np.array([-0.12, 0.0, 0.8]), 0.12
     got = stage.object_pixels(d, K, pts, labels, 1, centre, radius)
     expected = []
-    for p in range(H * W):  # every pixel: valid, in the ball, nearest sample within 2 cm is a 1
+    for p in range(H * W):  # every pixel: valid, in the ball, nearest sample near enough is a 1
         z = d.reshape(-1)[p]
         if not z > 0:
             continue
@@ -62,7 +62,7 @@ def test_object_pixels_against_brute_force():
         if np.linalg.norm(x - centre) > radius:
             continue
         dist = np.linalg.norm(pts - x, axis=1)
-        if dist.min() <= 0.02 and labels[np.argmin(dist)] == 1:
+        if dist.min() <= stage.max_link and labels[np.argmin(dist)] == 1:
             expected.append(p)
     np.testing.assert_array_equal(got, np.array(expected))
     assert len(got) > 1000 and (np.divmod(got, W)[1] < 80).all()  # the left box only

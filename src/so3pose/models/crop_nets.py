@@ -146,7 +146,19 @@ class CropCanonNet(nn.Module):
         return o_c @ u[:, None]  # U^T o_c, as rows
 
 
-CANDIDATES = {"vn": CropVNNet, "canon": CropCanonNet}
+class CropPlainNet(CropCanonNet):
+    """Baseline: the same EdgeConv network on the crop's camera axes (identity frame).
+
+    Not equivariant: rotating the crop changes its input coordinates. The rotation studies show
+    it beside the equivariant candidates.
+    """
+
+    def frame(self, points: Tensor, normals: Tensor, knn_idx: Tensor) -> Tensor:
+        eye = torch.eye(3, dtype=points.dtype, device=points.device)
+        return eye.expand(points.shape[0], 3, 3)
+
+
+CANDIDATES = {"vn": CropVNNet, "canon": CropCanonNet, "plain": CropPlainNet}
 
 
 def make_crop_net(candidate: str, n_classes: int, n_out: int) -> nn.Module:
