@@ -277,7 +277,8 @@ def format_demo_table(
     lines.append(row("All", int(first["mean"]["n"]), [reports[m]["all"] for m in modes]))
     lines.append(
         "AUC: VOCap on [0, 0.1 m]; .1d: ADD(-S) < 0.1 x diameter; *: symmetric (ADD-S in ADD(-S));"
-        "\nsearch: model-based multi-start ICP on the depth image (not the network alone)"
+        "\nnetwork: the learned poses (scene network, + stage-2 crop network where the checkpoint"
+        " has one);\nsearch: model-based multi-start ICP on the depth image (not the network alone)"
     )
     return "\n".join(lines)
 
