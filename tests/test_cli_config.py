@@ -60,6 +60,7 @@ RUNTIME = {
     "onnx": (["--onnx", "m.onnx"], "m.onnx"),
     "points": (["--points", "700"], 700),
     "drop_plane": (["--no-drop-plane"], False),
+    "stage2": (["--no-stage2"], False),
 }
 EVALUATE = RUNTIME | {
     "run": (["--run", "r"], "r"),

@@ -202,6 +202,9 @@ class RuntimeOptions:
     drop_plane: bool | None = None
     """Sample the points off the frame's dominant plane, the table (``None``: as the training
     run; runs made before this option: off)."""
+    stage2: bool = True
+    """Run the stage-2 crop network of the checkpoint when it has one (``<run>/stage2.pt`` or
+    ``<name>.stage2.pt``; ``so3pose.stage2``)."""
 
 
 @dataclass

@@ -172,6 +172,8 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
     est = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx, n_points=cfg.points)
     if cfg.drop_plane is not None:
         est.drop_plane = cfg.drop_plane
+    if not cfg.stage2:
+        est.stage2 = None
     data = PoseDataset(
         [split],
         est.obj_ids,
