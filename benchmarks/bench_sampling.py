@@ -8,29 +8,21 @@ draw), with the parts of the latter. Also prints the share of the points that fa
 objects either way. Medians over ``--repeats`` runs, one thread.
 
     python benchmarks/bench_sampling.py [--repeats 30] [--points 1024]
+
+(run from anywhere: it imports ``median_ms`` from ``bench_samples.py`` beside it)
 """
 
 import argparse
-import statistics
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
+from bench_samples import median_ms
 
 from so3pose.data import sampling
 from so3pose.data.bop_images import BopSplit
 from so3pose.geometry import backproject_pixels
 from so3pose.geometry.plane import fit_dominant_plane
-
-
-def median_ms(fn, repeats: int) -> float:
-    times = []
-    for r in range(repeats):
-        t0 = time.perf_counter()
-        fn(r)
-        times.append(time.perf_counter() - t0)
-    return 1000.0 * statistics.median(times)
 
 
 def main() -> None:
