@@ -274,6 +274,18 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
             ),
         )
     )
+    pairs.append(
+        (
+            "point sampling: uniform over the frame -> off the table, evenly (drop_plane)",
+            *compare(
+                lambda: sample_points(depth, K, n_points, rng, image_scale=image_scale),
+                lambda: sample_points(
+                    depth, K, n_points, rng, image_scale=image_scale, drop_plane=True
+                ),  # fmt: skip
+                repeats,
+            ),
+        )
+    )
     batch = est.frame_batch(rgb, depth, K)
     rgb_t, pts, nrm, pix = batch["rgb"], batch["points"], batch["normals"], batch["pix_idx"]
     with torch.inference_mode():
@@ -420,12 +432,12 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         return poses_from_outputs(kp_model=kp_model, cls_to_obj=cls_to_obj, **outs)
 
     times["end to end (torch)"] = timed(lambda: end_to_end(model), repeats)
-    # Stage 2 (so3pose.stage2): a crop network per object on the frame's depth; untrained
-    # weights (the time does not depend on them), the noisy outputs' labels as stage 1's.
+    # Stage 2 (so3pose.stage2): the shipped crop network design (canon) on the frame's depth;
+    # untrained weights (the time does not depend on them), the noisy outputs' labels as stage 1's.
     from so3pose.models.crop_nets import make_crop_net
     from so3pose.stage2 import CropStage
 
-    crop_net = make_crop_net("vn", len(obj_ids), next(iter(kp_model.values())).shape[0])
+    crop_net = make_crop_net("canon", len(obj_ids), next(iter(kp_model.values())).shape[0])
     stage2 = CropStage(crop_net.to(DEVICE), obj_ids,
                        {o: kp_model[c] for c, o in cls_to_obj.items()}, 128)  # fmt: skip
     s2_batch = est.frame_batch(rgb, depth, K, with_depth=True)
