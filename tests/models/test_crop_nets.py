@@ -32,13 +32,22 @@ def _net(candidate: str) -> torch.nn.Module:
     return net
 
 
-@pytest.mark.parametrize("candidate", sorted(CANDIDATES))
+EQUIVARIANT = ("canon", "vn")  # "plain" is the non-equivariant baseline
+
+
+@pytest.mark.parametrize("candidate", EQUIVARIANT)
 def test_equivariant_float64(candidate: str) -> None:
     err = assert_equivariant(_net(candidate), _inputs(), SPEC, "vector", rtol=1e-5, n_trials=3)
     assert err < 1e-5
 
 
-@pytest.mark.parametrize("candidate", sorted(CANDIDATES))
+def test_plain_baseline_is_not_equivariant() -> None:
+    assert set(CANDIDATES) == {*EQUIVARIANT, "plain"}
+    with pytest.raises(AssertionError, match="not equivariant"):
+        assert_equivariant(_net("plain"), _inputs(), SPEC, "vector", rtol=1e-5)
+
+
+@pytest.mark.parametrize("candidate", EQUIVARIANT)
 def test_check_fails_on_a_vn_linear_with_a_bias(candidate: str, monkeypatch) -> None:
     net = _net(candidate)
     mix = vn_layers._mix
