@@ -1,7 +1,7 @@
 """Controlled rotation generalisation: one object's depth views, equivariant vs baseline encoder.
 
 The full study (``study_rotation.py``) cannot show what equivariance buys at CPU budgets: neither
-network learns rotations in a cluttered scene within an hour (docs/accuracy.md). This study
+network learns rotations in a cluttered scene within an hour (docs/experiments.md). This study
 keeps the question and removes what makes the scene slow to learn, so that both encoders do
 learn rotations and their generalisation can be compared:
 

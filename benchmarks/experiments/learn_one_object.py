@@ -5,7 +5,7 @@ Usage::
     python benchmarks/experiments/learn_one_object.py OBJ_ID DILATIONS [--steps 400]
     # as run: 6 1,1,1 --steps 300
 
-Prints the mean keypoint L1 (m) of every 50 training batches (docs/accuracy.md table).
+Prints the mean keypoint L1 (m) of every 50 training batches (docs/experiments.md table).
 """
 
 import argparse

@@ -16,7 +16,7 @@ jitter about the object frame's origin, as the crops, instead of the points' mea
 ``--crops crops.npz``: the object points of the rendered crops of ``learn_crops.py build``
 instead (same model and loop: tells the data from the script). ``--fixed 1500``: draw the
 rotations from a fixed set of 1500 (a finite data set, as the rendered crops) instead of fresh
-ones. Prints the mean keypoint L1 (m) of every 50 batches (docs/accuracy.md).
+ones. Prints the mean keypoint L1 (m) of every 50 batches (docs/experiments.md).
 """
 
 import argparse

@@ -7,7 +7,7 @@ Usage (``--help`` lists the search settings; their defaults are the library defa
 
 Prints ADD(-S)-0.1d (percent, one estimate per object, scored on the checkpoint's 4000 surface
 samples, ADD-S for its symmetric objects) of the network's poses, plain ICP and the search, and
-the search's median time per object (docs/accuracy.md, "The model-based pose search").
+the search's median time per object (docs/experiments.md, "The model-based pose search").
 """
 
 import argparse

@@ -54,7 +54,7 @@ def default_threads(load: float | None = None, cores: int | None = None) -> int:
     ``load``: busy cores (default :func:`busy_cores`, else the 1-minute load average); idle
     means below half the cores, the rule of :func:`default_wait_policy`. On the idle 2-core
     machine 2 threads trained ``small`` 1.6x faster than one (1.57 against 2.57 s per step);
-    with another process on a core, 2 threads ran the network 10x slower (docs/accuracy.md).
+    with another process on a core, 2 threads ran the network 10x slower (docs/experiments.md).
     """
     cores = cores or os.cpu_count() or 1
     if load is None:

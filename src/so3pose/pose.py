@@ -27,7 +27,7 @@ those of steps 4-6 in :mod:`so3pose.pose_refine`:
    own does not is released from it (:func:`so3pose.geometry.pose_search.release_explained`;
    segmentation errors sit at the contacts between objects); an object that loses at least 3 %
    of its pixels so is searched again from its pose, on the rest. On 60 held-out demo renders
-   this lifted the search from 85.5 to 86.8 % ADD(-S)-0.1d (docs/accuracy.md;
+   this lifted the search from 85.5 to 86.8 % ADD(-S)-0.1d (docs/experiments.md;
    :func:`~so3pose.pose_refine.release_and_search_again`).
 
 All classes and keypoints of a frame are voted in two batched mean-shift calls (centres, then

@@ -22,7 +22,7 @@ characteristic losses and noise, in image space (so it applies to any renderer's
    (``dropout_area``) and everything beyond ``max_range`` return nothing.
 
 The defaults are fitted so that renders match the statistics of real Xtion frames of YCB-V
-objects on a table (``benchmarks/realism.py``; the table is in docs/accuracy.md).
+objects on a table (``benchmarks/realism.py``; the table is in docs/renders.md).
 
 Depth is (H, W) float metres, 0 = missing; K (3, 3).
 """

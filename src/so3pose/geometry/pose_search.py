@@ -244,7 +244,7 @@ def search_pose(
             K: its (3, 3) intrinsics. Without them the score is the inlier fraction alone.
         n_hypotheses: starting rotations (the first estimate's included). The defaults
             (1024 hypotheses on 30 points, 48 then 4 kept, centre depth 0.9) were chosen on
-            80 demo training renders; the A/B numbers are in docs/accuracy.md ("The
+            80 demo training renders; the A/B numbers are in docs/experiments.md ("The
             model-based pose search").
         coarse_iters: ICP iterations of every hypothesis before they are ranked.
         coarse_points: observed points (evenly subsampled) used until the ranking; the
