@@ -178,6 +178,8 @@ def load_estimator(
     onnx_path: str | Path | None = None,
     threads: int | None = None,
     n_points: int | None = None,
+    drop_plane: bool | None = None,
+    stage2: bool = True,
 ):
     """The :class:`so3pose.Estimator` of ``predict`` / ``evaluate`` for ``--backend``.
 
@@ -188,6 +190,8 @@ def load_estimator(
         onnx_path: exported file for ``onnx`` (None: export on first use per image size).
         threads: ONNX Runtime intra-op threads (default: torch's).
         n_points: points sampled per frame (``--points``; default: the training run's).
+        drop_plane: sample off the dominant plane (``--drop-plane``; default: as the run).
+        stage2: attach the run's stage-2 crop network when it has one (``--no-stage2``: no).
 
     Raises:
         So3poseError: unknown backend, ``onnx`` with a CUDA device, bad files, ``n_points < 1``.
@@ -201,11 +205,15 @@ def load_estimator(
     if backend == "torch":
         if onnx_path is not None:
             raise So3poseError("--onnx is only used with --backend onnx")
-        est = Estimator.from_checkpoint(run, device=device)
+        est = Estimator.from_checkpoint(run, device=device, stage2=stage2)
     else:
         if device == "cuda":
             raise So3poseError("--backend onnx runs on the CPU: use --device cpu or auto")
         est = onnx_estimator(run, onnx_path, threads=threads)
+        if not stage2:
+            est.stage2 = None
     if n_points is not None:
         est.n_points = int(n_points)
+    if drop_plane is not None:
+        est.drop_plane = bool(drop_plane)
     return est

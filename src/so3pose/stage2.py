@@ -38,8 +38,9 @@ import torch
 from scipy.spatial import cKDTree
 
 from so3pose.errors import So3poseError
-from so3pose.geometry import fit_rigid, normals_at_pixels
+from so3pose.geometry import fit_rigid, normals_at_pixels, project_points
 from so3pose.geometry.camera import _backproject  # depth checked once per frame by the caller
+from so3pose.pose import DENSE_LABEL_DIST
 
 __all__ = ["MIN_CROP_POINTS", "CropStage", "load_crop_stage", "save_crop_stage", "stage2_file"]
 
@@ -72,7 +73,7 @@ class CropStage:
         n_points: int,
         candidate: str = "vn",
         radius_margin: float = 1.6,
-        max_link: float = 0.04,
+        max_link: float = DENSE_LABEL_DIST,
         seed: int = 0,
     ) -> None:
         self.net = net.eval()
@@ -115,8 +116,7 @@ class CropStage:
         z = float(centre[2])
         if z <= radius:
             return np.zeros(0, np.int64)
-        u = K[0, 0] * centre[0] / z + K[0, 1] * centre[1] / z + K[0, 2]
-        v = K[1, 1] * centre[1] / z + K[1, 2]
+        u, v = project_points(np.asarray(centre, np.float64)[None], K)[0]
         r_px = max(K[0, 0], K[1, 1]) * radius / (z - radius)  # the ball's image, bounded
         u0, u1 = max(int(np.floor(u - r_px)), 0), min(int(np.ceil(u + r_px)) + 1, W)
         v0, v1 = max(int(np.floor(v - r_px)), 0), min(int(np.ceil(v + r_px)) + 1, H)
@@ -132,8 +132,13 @@ class CropStage:
         pix, pts = pix[inside], pts[inside]
         if len(pix) == 0:
             return pix
-        dist, nearest = (tree if tree is not None else cKDTree(points)).query(pts)
-        return pix[(dist <= self.max_link) & (labels[np.minimum(nearest, len(labels) - 1)] == c)]
+        # the labelling rule of pose.dense_labels, on the ball's pixels only
+        tree = tree if tree is not None else cKDTree(points)
+        dist, nearest = tree.query(pts, distance_upper_bound=self.max_link)
+        hit = np.isfinite(dist)
+        own = np.zeros(len(pix), dtype=bool)
+        own[hit] = labels[nearest[hit]] == c
+        return pix[own]
 
     def _crop(self, depth, K, rgb, image_scale, pix, rng):
         """Centred crop (n, 3), normals, colours (n, 3) in [0, 1], its points and centre."""

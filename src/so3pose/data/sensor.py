@@ -34,7 +34,7 @@ import numpy as np
 from scipy import ndimage
 
 from so3pose.errors import So3poseError
-from so3pose.geometry import normals_from_depth
+from so3pose.geometry import normals_from_depth, pixel_rays
 
 __all__ = ["SensorModel", "projector_shadow", "structured_light_depth"]
 
@@ -167,10 +167,7 @@ def structured_light_depth(
         lost |= rng.random(d.shape) < p_edge
     if model.grazing_deg < 90:
         n = normals_from_depth(d.astype(np.float32), K)
-        H, W = d.shape
-        v, u = np.mgrid[0:H, 0:W]
-        ray = np.stack([(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1],
-                        np.ones((H, W))], axis=-1)  # fmt: skip
+        ray = pixel_rays(d.shape[0], d.shape[1], K)
         ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
         cos = np.abs((n * ray).sum(-1))
         has_normal = np.linalg.norm(n, axis=-1) > 0.5

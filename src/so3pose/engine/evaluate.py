@@ -169,11 +169,8 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
         raise So3poseError(f"--oracle needs the visible masks: folder not found: {missing}")
     from so3pose.runtime_onnx import load_estimator
 
-    est = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx, n_points=cfg.points)
-    if cfg.drop_plane is not None:
-        est.drop_plane = cfg.drop_plane
-    if not cfg.stage2:
-        est.stage2 = None
+    est = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx, n_points=cfg.points,
+                         drop_plane=cfg.drop_plane, stage2=cfg.stage2)  # fmt: skip
     data = PoseDataset(
         [split],
         est.obj_ids,
