@@ -47,6 +47,23 @@ def test_synth_train_evaluate_predict(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--points" in err and "Traceback" not in err and not e3.exists()
 
+    # Frames over 2 processes: the same estimates (all but the per-image time) as in one.
+    rows = {}
+    for jobs in (1, 2):
+        e = tmp_path / f"jobs{jobs}"
+        assert main(["evaluate", "--run", str(run), "--dataset", str(ds), "--split", "test",
+                     "--out", str(e), "--device", "cpu", "--overlays", "1", "--icp",
+                     "--jobs", str(jobs)]) == 0  # fmt: skip
+        rows[jobs] = [line.split(",")[:-1] for line in
+                      (e / "so3pose_ds-test.csv").read_text().splitlines()]  # fmt: skip
+        assert list((e / "overlays").glob("*.png"))
+    assert len(rows[1]) > 1 and rows[1] == rows[2]
+    e0 = tmp_path / "jobs0"
+    assert main(["evaluate", "--run", str(run), "--dataset", str(ds), "--split", "test",
+                 "--out", str(e0), "--device", "cpu", "--jobs", "0"]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "--jobs" in err and "Traceback" not in err and not e0.exists()
+
     scene = ds / "test" / "000000"
     cam = bop.load_scene_camera(scene / "scene_camera.json")[0]
     K = cam.K

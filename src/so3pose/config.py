@@ -227,6 +227,9 @@ class EvalConfig(RuntimeOptions):
     but the network)."""
     workers: int = 0
     """Data-loading processes."""
+    jobs: int = 1
+    """Processes that evaluate frames in parallel, sharing this process's torch threads (at
+    least one each); frames are independent, so the results are the same for every count."""
     n_overlays: int = field(default=4, metadata=cli(flag="--overlays", metavar="N"))
     """Overlay images of the first N frames."""
     symmetric_ids: list[int] | None = None

@@ -1,6 +1,7 @@
 """``so3pose demo``: render the demo objects, [train], evaluate with and without ICP."""
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -56,6 +57,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "machine run ~10x slower)",
     )
     parser.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="evaluation processes sharing the test frames (default: one per core; the "
+        "numbers are the same for every count)",
+    )
+    parser.add_argument(
         "--overlays", type=int, default=4, metavar="N", help="overlay images of the first N frames"
     )
 
@@ -73,6 +82,8 @@ def _check(args: argparse.Namespace) -> None:
         raise So3poseError("--train-images needs --train-minutes")
     if args.threads is not None and args.threads < 1:
         raise So3poseError("--threads must be a positive integer")
+    if args.jobs is not None and args.jobs < 1:
+        raise So3poseError("--jobs must be a positive integer")
     if args.overlays < 0:
         raise So3poseError("--overlays must be >= 0")
 
@@ -110,6 +121,14 @@ def _model_to_evaluate(args: argparse.Namespace, data_dir: Path, out: Path) -> t
     return _shipped(), "shipped"
 
 
+def _cores() -> int:
+    """CPU cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
 def _shipped() -> Path:
     from so3pose.engine import demo
 
@@ -144,9 +163,11 @@ def run(args: argparse.Namespace) -> int:
           "objects each, with occlusion and sensor noise)")  # fmt: skip
     model, name = _model_to_evaluate(args, data_dir, out)
     eval_dir = out / "eval" / name
-    print(f"evaluating {model} on the test split: network, + ICP, + model-based search")
+    jobs = args.jobs or _cores()
+    print(f"evaluating {model} on the test split: network, + ICP, + model-based search "
+          f"({jobs} process{'es' if jobs > 1 else ''})")  # fmt: skip
     reports = demo.evaluate_modes(model, data_dir, eval_dir, args.device, args.overlays,
-                                  names=DEMO_NAMES)  # fmt: skip
+                                  names=DEMO_NAMES, jobs=jobs)  # fmt: skip
     sym = scoring.symmetric_ids_of(data_dir)
     print()
     print(demo.format_demo_table(reports, sym, DEMO_NAMES))

@@ -203,10 +203,12 @@ def evaluate_modes(
     modes: tuple[str, ...] = MODES,
     points: int | None = None,
     names: dict[int, str] | None = None,
+    jobs: int = 1,
 ) -> dict[str, dict[str, Any]]:
     """``so3pose evaluate`` of each mode (see :data:`MODES`) in one pass over the split.
 
-    ``points``: points sampled per frame (``None``: as the checkpoint was trained).
+    ``points``: points sampled per frame (``None``: as the checkpoint was trained); ``jobs``:
+    processes sharing the frames (``EvalConfig.jobs``; the same results for every count).
 
     The per-object tables ``evaluate`` prints go to ``<out>/<mode>/evaluate.log`` (progress bars
     stay on stderr). Overlays of the first mode's estimates go to ``<out>/<mode>/overlays/``:
@@ -221,7 +223,7 @@ def evaluate_modes(
     if unknown:
         raise So3poseError(f"unknown evaluation modes {unknown}; choose from {list(MODES)}")
     cfg = EvalConfig(run=str(checkpoint), dataset=str(data_dir), out=str(out_dir), split=split,
-                     device=device, n_overlays=0, points=points)  # fmt: skip
+                     device=device, n_overlays=0, points=points, jobs=jobs)  # fmt: skip
     flags = {m: {"icp": m == "icp", "search": m == "search"} for m in modes}
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):

@@ -135,40 +135,39 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     return evaluate_modes(cfg, {"": mode})[""]
 
 
-def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[str, dict]:
-    """Evaluate several refinements in one pass over the split (the network runs once a frame).
+@dataclasses.dataclass
+class _Pass:
+    """What each frame of an evaluation pass needs (built once per process)."""
 
-    Args:
-        cfg: the evaluation settings; its ``icp`` / ``search`` flags are replaced per mode.
-        modes: name -> ``{"icp": bool, "search": bool}``; each mode writes the outputs listed
-            in the module docstring into ``cfg.out / name`` (``""``: into ``cfg.out``) and
-            prints its table. Overlays are drawn for the first mode only.
+    est: Any
+    frames: "_Frames"
+    modes: list["_ModeOutput"]
+    oracle: bool
+    n_overlays: int
 
-    Returns:
-        name -> score report. A mode's time per image is the network's time plus its own
-        voting, fitting and refinement.
-    """
-    from tqdm import tqdm
 
-    from so3pose import scoring
-    from so3pose.data import bop
+@dataclasses.dataclass
+class _FrameResult:
+    """One frame's outcome: its skip reasons, ids, and per mode ``(poses, seconds)``."""
+
+    skipped: list
+    scene_id: int = -1
+    im_id: int = -1
+    per_mode: list = dataclasses.field(default_factory=list)
+
+
+def _build_pass(cfg: EvalConfig, outs: dict[str, "_ModeOutput"], with_depth: bool) -> _Pass:
+    """The estimator and the frames of ``cfg`` (one-line errors for a bad run or dataset)."""
     from so3pose.data.bop_images import BopSplit
     from so3pose.data.dataset import PoseDataset
-    from so3pose.viz import plot_accuracy_curves, save_image
+    from so3pose.runtime_onnx import load_estimator
 
-    if not modes:
-        raise So3poseError("evaluate_modes: no mode given")
-    dataset = Path(cfg.dataset)
-    if not dataset.is_dir():
-        raise So3poseError(f"--dataset: folder not found: {dataset}")
-    targets = _targets_path(cfg)
     # Only the oracle (ground-truth labels) needs the visible masks; the network reads none.
-    split = BopSplit(dataset, cfg.split, targets_path=targets, load_masks=cfg.oracle)
+    split = BopSplit(Path(cfg.dataset), cfg.split, targets_path=_targets_path(cfg),
+                     load_masks=cfg.oracle)  # fmt: skip
     missing = split.missing_mask_dir() if cfg.oracle else None
     if missing is not None:
         raise So3poseError(f"--oracle needs the visible masks: folder not found: {missing}")
-    from so3pose.runtime_onnx import load_estimator
-
     est = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx, n_points=cfg.points,
                          drop_plane=cfg.drop_plane, stage2=cfg.stage2)  # fmt: skip
     data = PoseDataset(
@@ -181,25 +180,22 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
         image_scale=est.image_scale,
         depth_fill=est.depth_fill,
         drop_plane=est.drop_plane,
-        with_depth=any(m.get("search", False) for m in modes.values()) or est.stage2 is not None,
+        with_depth=with_depth or est.stage2 is not None,
         targets=cfg.oracle,
     )
     n_frames = len(data) if cfg.max_frames is None else min(len(data), cfg.max_frames)
-    loader = DataLoader(_Frames(data, n_frames), batch_size=1, shuffle=False,
-                        num_workers=cfg.workers, collate_fn=_collate)  # fmt: skip
-    csv_name = f"so3pose_{dataset.resolve().name}-{cfg.split}.csv"
-    outs: dict[str, _ModeOutput] = {}
-    for name, flags in modes.items():
-        out = Path(cfg.out) / name if name else Path(cfg.out)
-        out.mkdir(parents=True, exist_ok=True)
-        icp, search = bool(flags.get("icp", False)), bool(flags.get("search", False))
-        mode_cfg = dataclasses.replace(cfg, out=str(out), icp=icp, search=search)
-        write_json_atomic(
-            out / "eval_config.json", dataclasses.asdict(mode_cfg) | {"targets": str(targets)}
-        )
-        outs[name] = _ModeOutput(out, icp, search, out / csv_name)
-    first = next(iter(outs.values()))
-    skips = _Skips()
+    return _Pass(est, _Frames(data, n_frames), list(outs.values()), cfg.oracle, cfg.n_overlays)
+
+
+def _evaluate_frame(p: _Pass, index: int, batch: dict[str, Any]) -> _FrameResult:
+    """Network once, then each mode's poses; the first mode's overlay for the first frames.
+
+    Time per mode: the network's time plus that mode's voting, fitting and refinement.
+    """
+    result = _FrameResult(batch.pop("skipped"))
+    if batch["batch_size"] == 0:
+        return result
+    est = p.est
     cuda = est.device.type == "cuda"
 
     def clock() -> float:
@@ -207,28 +203,114 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
             torch.cuda.synchronize()
         return time.perf_counter()
 
-    for i, batch in enumerate(tqdm(loader, total=n_frames, desc="evaluate", unit="img")):
-        skips.add(batch.pop("skipped"))
-        if batch["batch_size"] == 0:
-            continue
-        batch = {k: v.to(est.device) if torch.is_tensor(v) else v for k, v in batch.items()}
-        t0 = clock()
-        outputs = None if cfg.oracle else est.network_outputs(batch)
-        t_net = clock() - t0
-        sid, iid = int(batch["scene_id"][0]), int(batch["im_id"][0])
-        for m in outs.values():
-            t1 = clock()
-            poses = est.poses_for_batch(
-                batch, icp=m.icp, oracle=cfg.oracle, search=m.search, outputs=outputs
-            )[0]
-            dt = t_net + clock() - t1
+    batch = {k: v.to(est.device) if torch.is_tensor(v) else v for k, v in batch.items()}
+    t0 = clock()
+    outputs = None if p.oracle else est.network_outputs(batch)
+    t_net = clock() - t0
+    result.scene_id, result.im_id = int(batch["scene_id"][0]), int(batch["im_id"][0])
+    for k, m in enumerate(p.modes):
+        t1 = clock()
+        poses = est.poses_for_batch(
+            batch, icp=m.icp, oracle=p.oracle, search=m.search, outputs=outputs
+        )[0]
+        result.per_mode.append((poses, t_net + clock() - t1))
+        if k == 0 and index < p.n_overlays:
+            from so3pose.viz import save_image
+
+            name = f"{result.scene_id:06d}_{result.im_id:06d}.png"
+            save_image(m.out / "overlays" / name, _overlay(batch, poses, est))
+    return result
+
+
+_WORKER_PASS: _Pass | None = None
+"""The pass of a ``--jobs`` worker process (set by :func:`_init_worker`)."""
+
+
+def _init_worker(cfg: EvalConfig, outs: dict[str, "_ModeOutput"], with_depth: bool,
+                 threads: int) -> None:  # fmt: skip
+    global _WORKER_PASS
+    torch.set_num_threads(threads)
+    _WORKER_PASS = _build_pass(cfg, outs, with_depth)
+
+
+def _worker_frame(index: int) -> _FrameResult:
+    assert _WORKER_PASS is not None
+    return _evaluate_frame(_WORKER_PASS, index, _collate([_WORKER_PASS.frames[index]]))
+
+
+def _frame_results(cfg: EvalConfig, p: _Pass, outs, with_depth: bool):
+    """The frames' results in order: in this process, or over ``cfg.jobs`` worker processes
+    (spawned, sharing this process's torch threads, at least one each; frames are independent,
+    so the results are the same)."""
+    n = len(p.frames)
+    if cfg.jobs <= 1 or n <= 1:
+        loader = DataLoader(p.frames, batch_size=1, shuffle=False, num_workers=cfg.workers,
+                            collate_fn=_collate)  # fmt: skip
+        for i, batch in enumerate(loader):
+            yield _evaluate_frame(p, i, batch)
+        return
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    jobs = min(cfg.jobs, n)
+    args = (cfg, outs, with_depth, max(1, torch.get_num_threads() // jobs))
+    with ctx.Pool(jobs, initializer=_init_worker, initargs=args) as pool:
+        yield from pool.imap(_worker_frame, range(n))
+
+
+def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[str, dict]:
+    """Evaluate several refinements in one pass over the split (the network runs once a frame).
+
+    Args:
+        cfg: the evaluation settings; its ``icp`` / ``search`` flags are replaced per mode.
+        modes: name -> ``{"icp": bool, "search": bool}``; each mode writes the outputs listed
+            in the module docstring into ``cfg.out / name`` (``""``: into ``cfg.out``) and
+            prints its table. Overlays are drawn for the first mode only.
+
+    Returns:
+        name -> score report. A mode's time per image is the network's time plus its own
+        voting, fitting and refinement. ``cfg.jobs`` processes share the frames.
+    """
+    from tqdm import tqdm
+
+    from so3pose import scoring
+    from so3pose.data import bop
+    from so3pose.viz import plot_accuracy_curves
+
+    if not modes:
+        raise So3poseError("evaluate_modes: no mode given")
+    if cfg.jobs < 1:
+        raise So3poseError("--jobs must be a positive integer")
+    dataset = Path(cfg.dataset)
+    if not dataset.is_dir():
+        raise So3poseError(f"--dataset: folder not found: {dataset}")
+    targets = _targets_path(cfg)
+    csv_name = f"so3pose_{dataset.resolve().name}-{cfg.split}.csv"
+    outs: dict[str, _ModeOutput] = {}
+    for name, flags in modes.items():
+        out = Path(cfg.out) / name if name else Path(cfg.out)
+        icp, search = bool(flags.get("icp", False)), bool(flags.get("search", False))
+        outs[name] = _ModeOutput(out, icp, search, out / csv_name)
+    with_depth = any(m.search for m in outs.values())
+    p = _build_pass(cfg, outs, with_depth)  # before any output: bad input leaves none
+    for m in outs.values():
+        m.out.mkdir(parents=True, exist_ok=True)
+        mode_cfg = dataclasses.replace(cfg, out=str(m.out), icp=m.icp, search=m.search)
+        write_json_atomic(
+            m.out / "eval_config.json", dataclasses.asdict(mode_cfg) | {"targets": str(targets)}
+        )
+    skips = _Skips()
+    results = _frame_results(cfg, p, outs, with_depth)
+    for i, r in enumerate(tqdm(results, total=len(p.frames), desc="evaluate", unit="img")):
+        skips.add(r.skipped)
+        for m, (poses, dt) in zip(outs.values(), r.per_mode, strict=False):  # none: skipped
             m.times.append(dt)
             for obj_id, R, t, score in poses:
-                m.estimates.append(bop.PoseEstimate(sid, iid, int(obj_id), float(score), R, t, dt))
-            if m is first and i < cfg.n_overlays:
-                save_image(m.out / "overlays" / f"{sid:06d}_{iid:06d}.png",
-                           _overlay(batch, poses, est))  # fmt: skip
-            if (i + 1) % FLUSH_EVERY == 0:
+                m.estimates.append(
+                    bop.PoseEstimate(r.scene_id, r.im_id, int(obj_id), float(score), R, t, dt)
+                )
+        if (i + 1) % FLUSH_EVERY == 0:
+            for m in outs.values():
                 bop.write_results_csv(m.csv, m.estimates)
     sym = scoring.symmetric_ids_of(dataset, cfg.symmetric_ids)
     reports = {}
