@@ -15,8 +15,9 @@ mean), so ``points`` must be centred.
   offsets, which are rotated back. Equivariant because the canonical coordinates are invariant.
 """
 
+from typing import Any
+
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from so3pose.errors import So3poseError
@@ -34,6 +35,13 @@ def _rgb_net(c_rgb: int) -> nn.Sequential:
     return nn.Sequential(nn.Conv1d(3, c_rgb, 1), nn.ReLU(), nn.Conv1d(c_rgb, c_rgb, 1))
 
 
+def _class_onehot(cls: Tensor, n_classes: int, n: int, dtype: torch.dtype) -> Tensor:
+    """(B,) class indices -> (B, n_classes, n) one-hot per point (a comparison: exports to ONNX
+    as ``Equal``, the same values as ``F.one_hot``)."""
+    classes = torch.arange(n_classes, device=cls.device)
+    return (cls[:, None] == classes).to(dtype)[:, :, None].expand(-1, -1, n)
+
+
 def _check_inputs(points: Tensor, normals: Tensor, rgb: Tensor, cls: Tensor, n_cls: int) -> None:
     if points.dim() != 3 or points.shape[-1] != 3:
         raise So3poseError(f"points must be (B, N, 3), got {tuple(points.shape)}")
@@ -48,7 +56,31 @@ def _check_inputs(points: Tensor, normals: Tensor, rgb: Tensor, cls: Tensor, n_c
         raise So3poseError(f"cls: class indices must be in [0, {n_cls}), got {cls.tolist()}")
 
 
-class CropVNNet(nn.Module):
+class _CropNet(nn.Module):
+    """What both crop networks share: input checks and the kNN graph, then :meth:`offsets`."""
+
+    n_classes: int
+    n_out: int
+    enc: Any  # a point encoder with ``graph_k`` (VNPointEncoder, PointEncoderBaseline)
+
+    def forward(self, points: Tensor, normals: Tensor, rgb: Tensor, cls: Tensor) -> Tensor:
+        """(B, N, 3) centred points, normals, colours; (B,) class -> (B, n_out, N, 3) offsets."""
+        _check_inputs(points, normals, rgb, cls, self.n_classes)
+        return self.offsets(points, normals, rgb, cls, knn_indices(points, self.knn_k(points)))
+
+    def knn_k(self, points: Tensor) -> int:
+        """Neighbours of the kNN graph of ``points (B, N, 3)``: ``min(k, N)``."""
+        return min(self.enc.graph_k, points.shape[1])
+
+    def offsets(
+        self, points: Tensor, normals: Tensor, rgb: Tensor, cls: Tensor, knn_idx: Tensor
+    ) -> Tensor:
+        """:meth:`forward` without input checks, the kNN graph ``(B, N, k)`` of ``points`` given
+        (the function the ONNX export traces: :func:`so3pose.export.export_crop_onnx`)."""
+        raise NotImplementedError
+
+
+class CropVNNet(_CropNet):
     """VN encoder + E2I + colour/class fusion + strictly equivariant offset head.
 
     Args:
@@ -80,17 +112,17 @@ class CropVNNet(nn.Module):
             c_inv + c_rgb + n_classes, self.enc.out_channels, n_out, hidden
         )
 
-    def forward(self, points: Tensor, normals: Tensor, rgb: Tensor, cls: Tensor) -> Tensor:
-        """(B, N, 3) centred points, normals, colours; (B,) class -> (B, n_out, N, 3) offsets."""
-        _check_inputs(points, normals, rgb, cls, self.n_classes)
-        n = points.shape[1]
-        f = self.enc(points, normals, knn_idx=knn_indices(points, min(self.enc.graph_k, n)))
-        onehot = F.one_hot(cls, self.n_classes).to(points.dtype)[:, :, None].expand(-1, -1, n)
+    def offsets(
+        self, points: Tensor, normals: Tensor, rgb: Tensor, cls: Tensor, knn_idx: Tensor
+    ) -> Tensor:
+        """Offsets ``(B, n_out, N, 3)`` (:meth:`_CropNet.offsets`)."""
+        f = self.enc(points, normals, knn_idx=knn_idx)
+        onehot = _class_onehot(cls, self.n_classes, points.shape[1], points.dtype)
         s = torch.cat([self.e2i(f), self.rgb(rgb.transpose(1, 2)), onehot], 1)
         return self.head(s, f)
 
 
-class CropCanonNet(nn.Module):
+class CropCanonNet(_CropNet):
     """Equivariant canonical frame + plain EdgeConv keypoint network in that frame.
 
     Frame: a VN encoder (``frame_channels``, no global feature) -> mean over the points ->
@@ -133,15 +165,15 @@ class CropCanonNet(nn.Module):
         v = torch.cat([v, torch.zeros_like(v[:, :1])], 1)  # the third vector is not used
         return gram_schmidt_frame(v)[..., 0]  # (B, 3, 3)
 
-    def forward(self, points: Tensor, normals: Tensor, rgb: Tensor, cls: Tensor) -> Tensor:
-        """(B, N, 3) centred points, normals, colours; (B,) class -> (B, n_out, N, 3) offsets."""
-        _check_inputs(points, normals, rgb, cls, self.n_classes)
-        n = points.shape[1]
-        knn = knn_indices(points, min(self.enc.graph_k, n))  # distances: the same in any frame
-        u = self.frame(points, normals, knn)
+    def offsets(
+        self, points: Tensor, normals: Tensor, rgb: Tensor, cls: Tensor, knn_idx: Tensor
+    ) -> Tensor:
+        """Offsets ``(B, n_out, N, 3)``; the kNN graph of ``points`` serves the canonical points
+        too (distances are the same in any frame)."""
+        u = self.frame(points, normals, knn_idx)
         p_c, n_c = points @ u.transpose(1, 2), normals @ u.transpose(1, 2)  # rows: U p
-        f = self.enc(p_c, n_c, knn_idx=knn).flatten(1, 2)
-        onehot = F.one_hot(cls, self.n_classes).to(points.dtype)[:, :, None].expand(-1, -1, n)
+        f = self.enc(p_c, n_c, knn_idx=knn_idx).flatten(1, 2)
+        onehot = _class_onehot(cls, self.n_classes, points.shape[1], points.dtype)
         o_c = self.head(torch.cat([f, self.rgb(rgb.transpose(1, 2)), onehot], 1))
         return o_c @ u[:, None]  # U^T o_c, as rows
 
