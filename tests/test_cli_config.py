@@ -13,7 +13,7 @@ import sys
 import pytest
 
 from so3pose.cli import build_parser, main
-from so3pose.config import EvalConfig, PredictConfig, TrainConfig
+from so3pose.config import CropTrainConfig, EvalConfig, PredictConfig, TrainConfig
 
 # field -> (argv fragment, expected value); epochs / minutes / steps are mutually exclusive,
 # so the budget is checked in three runs.
@@ -83,10 +83,37 @@ PREDICT = RUNTIME | {
     "depth_scale": (["--depth-scale", "0.1"], 0.1),
     "overlay": (["--overlay", "o.png"], "o.png"),
 }
+# so3pose train --stage 2: its own config; the options shared with stage 1 have the same flags
+TRAIN2 = {
+    "data": (["--data", "d1", "--data", "d2"], ["d1", "d2"]),
+    "out": (["--out", "r"], "r"),
+    "candidate": (["--candidate", "vn"], "vn"),
+    "obj_ids": (["--obj-ids", "1,5"], [1, 5]),
+    "train_splits": (["--split", "train_a"], ["train_a"]),
+    "val_split": (["--val-split", "val"], "val"),
+    "steps": (["--steps", "7"], 7),
+    "batch_size": (["--batch-size", "3"], 3),
+    "n_points": (["--points", "64"], 64),
+    "store": (["--store", "200"], 200),
+    "crops_per_instance": (["--crops-per-instance", "3"], 3),
+    "seg_noise": (["--seg-noise", "0"], 0),
+    "n_keypoints": (["--n-keypoints", "6"], 6),
+    "lr": (["--lr", "2e-3"], 2e-3),
+    "eval_every": (["--eval-every", "2.5"], 2.5),
+    "eval_stride": (["--eval-stride", "1"], 1),
+    "threads": (["--threads", "2"], 2),
+    "seed": (["--seed", "3"], 3),
+}
+BUDGET2 = {"minutes": (["--minutes", "2.5"], 2.5)}
 CASES = {
     "train": (TrainConfig, TRAIN | BUDGET, "so3pose.engine.train.train"),
     "evaluate": (EvalConfig, EVALUATE, "so3pose.engine.evaluate.evaluate"),
     "predict": (PredictConfig, PREDICT, "so3pose.engine.predict.predict"),
+    "train --stage 2": (
+        CropTrainConfig,
+        TRAIN2 | BUDGET2,
+        "so3pose.engine.train_crops.train_crops",
+    ),
 }
 
 
@@ -100,7 +127,7 @@ def _run(monkeypatch, command: str, argv: list[str]):
     monkeypatch.setattr(
         importlib.import_module(module), name, lambda cfg, **kw: got.append(cfg) or []
     )
-    assert main([command, *argv]) == 0
+    assert main([*command.split(), *argv]) == 0
     return got[0]
 
 
@@ -109,8 +136,8 @@ def test_every_field_is_reachable_from_the_command_line(monkeypatch, command):
     cls, table, _ = CASES[command]
     assert set(table) == {f.name for f in dataclasses.fields(cls)}, "a field without a row"
     runs = [[k for k in table if k not in BUDGET]]
-    if command == "train":
-        runs += [["data", "out", b] for b in BUDGET]
+    if command.startswith("train"):
+        runs += [["data", "out", b] for b in (BUDGET if command == "train" else BUDGET2)]
     for keys in runs:
         argv = [a for k in keys for a in table[k][0]]
         cfg = _run(monkeypatch, command, argv)
@@ -123,13 +150,15 @@ def test_defaults_are_the_dataclass_defaults(monkeypatch):
     assert cfg == TrainConfig(data=["d"], out="r")
     cfg = _run(monkeypatch, "evaluate", ["--run", "r", "--dataset", "ds", "--out", "o"])
     assert cfg == EvalConfig(run="r", dataset="ds", out="o")
+    cfg = _run(monkeypatch, "train --stage 2", ["--data", "d", "--out", "r"])
+    assert cfg == CropTrainConfig(data=["d"], out="r") and cfg.minutes == 25.0
 
 
 @pytest.mark.parametrize("command", list(CASES))
 def test_help_lists_every_field(command):
     cls, table, _ = CASES[command]
-    sub = build_parser()._subparsers._group_actions[0].choices[command]  # type: ignore[union-attr]
-    text = sub.format_help()
+    choices = build_parser()._subparsers._group_actions[0].choices  # type: ignore[union-attr]
+    text = choices[command.split()[0]].format_help()
     for name, (argv, _value) in table.items():
         assert argv[0] in text, (command, name)
     for f in dataclasses.fields(cls):  # each field's help is its docstring
@@ -166,6 +195,10 @@ def test_building_the_parser_imports_no_torch():
          "--symmetric-ids"),
         ("predict", ["--run", "r", "--rgb", "c", "--depth", "d", "--K", "1,2,3", "--out", "p"],
          "--K"),
+        ("train --stage 2", ["--data", "d", "--out", "r", "--eval-stride", "0"], "--eval-stride"),
+        ("train --stage 2", ["--data", "d", "--out", "r", "--obj-ids", "1,x"], "--obj-ids"),
+        ("train --stage 2", ["--data", "d", "--out", "r", "--epochs", "2"], "--epochs"),
+        ("train", ["--data", "d", "--out", "r", "--seg-noise", "1"], "--seg-noise"),
     ],
 )  # fmt: skip
 def test_malformed_values_are_one_line(monkeypatch, capsys, command, argv, needle):
@@ -174,6 +207,6 @@ def test_malformed_values_are_one_line(monkeypatch, capsys, command, argv, needl
 
     module, name = target.rsplit(".", 1)
     monkeypatch.setattr(importlib.import_module(module), name, lambda *a, **k: pytest.fail())
-    assert main([command, *argv]) == 2
+    assert main([*command.split(), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err

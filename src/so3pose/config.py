@@ -1,7 +1,8 @@
-"""Configurations of the three engine commands: training, evaluation and prediction.
+"""Configurations of the engine commands: training (stage 1 and 2), evaluation and prediction.
 
-One dataclass per command, composed of plain fields (model details live in
-``so3pose.models.PoseNetConfig``; here only the model *name* and overrides are kept). The resolved
+One dataclass per command (``so3pose train --stage 2`` has its own, :class:`CropTrainConfig`),
+composed of plain fields (model details live in ``so3pose.models.PoseNetConfig``; here only the
+model *name* and overrides are kept). The resolved
 :class:`TrainConfig` is written to ``RUN/config.json`` and read back by ``evaluate``, ``predict``
 and :class:`so3pose.Estimator`, so every field must stay JSON-serialisable.
 
@@ -34,6 +35,22 @@ def backend_names() -> tuple[str, ...]:
     from so3pose.runtime_onnx import BACKENDS
 
     return tuple(BACKENDS)
+
+
+def crop_candidates() -> tuple[str, ...]:
+    """The crop-network names of :func:`so3pose.models.crop_nets.make_crop_net`."""
+    from so3pose.models.crop_nets import CANDIDATES
+
+    return tuple(CANDIDATES)
+
+
+def _require_positive_ints(cfg: Any, names: tuple[str, ...]) -> None:
+    """Raise :class:`So3poseError` naming the first field of ``names`` that is set (not None)
+    but not a positive integer."""
+    for name in names:
+        value = getattr(cfg, name)
+        if value is not None and (not isinstance(value, int) or value < 1):
+            raise So3poseError(f"--{name.replace('_', '-')} must be a positive integer")
 
 
 def cli(**options: Any) -> dict[str, Any]:
@@ -71,7 +88,7 @@ class TrainConfig:
     epochs: int | None = field(default=None, metadata=cli(group="budget"))
     """Passes over the training frames (10 when none of epochs, minutes, steps is given)."""
     minutes: float | None = field(default=None, metadata=cli(group="budget"))
-    """Wall-clock training budget, minutes."""
+    """Wall-clock training budget, minutes (stage 2: CPU time, see below)."""
     steps: int | None = field(default=None, metadata=cli(group="budget"))
     """Optimizer steps to train."""
     batch_size: int = 4
@@ -133,12 +150,8 @@ class TrainConfig:
             raise So3poseError("give only one of --epochs, --minutes and --steps")
         if sum(bounds) == 0:
             self.epochs = 10
-        positive = ("epochs", "steps", "batch_size", "n_keypoints", "ckpt_every", "n_cycles",
-                    "max_val_frames")  # fmt: skip
-        for name in positive:
-            value = getattr(self, name)
-            if value is not None and (not isinstance(value, int) or value < 1):
-                raise So3poseError(f"--{name.replace('_', '-')} must be a positive integer")
+        _require_positive_ints(self, ("epochs", "steps", "batch_size", "n_keypoints",
+                                      "ckpt_every", "n_cycles", "max_val_frames"))  # fmt: skip
         if self.minutes is not None and not self.minutes > 0:
             raise So3poseError("--minutes must be positive")
         if self.n_points is not None and self.n_points < 16:
@@ -177,6 +190,100 @@ class TrainConfig:
             return cls(**{k: v for k, v in d.items() if k in names})
         except TypeError as e:
             raise So3poseError(f"{source}: not a so3pose training config ({e})") from None
+
+
+@dataclass
+class CropTrainConfig:
+    """Everything ``so3pose train --stage 2`` needs (the crop network of :mod:`so3pose.stage2`);
+    saved resolved as ``RUN/stage2/config.json``.
+
+    The network learns per-point keypoint offsets on object-centred crops of the ground-truth
+    instances of the training splits (:mod:`so3pose.data.crop_cache`), with stage-1-like
+    segmentation errors. Exactly one of ``minutes`` and ``steps`` bounds the training
+    (``minutes`` = 25 when neither is given). The fields shared with :class:`TrainConfig` have
+    its flags.
+    """
+
+    data: list[str] = field(metadata=cli(metavar="DIR"))
+    """BOP dataset folders: crops of their training splits; held-out crops of the first one's
+    ``val_split``."""
+    out: str = field(metadata=cli(metavar="RUN"))
+    """Run folder: the training state goes to ``RUN/stage2/``, the stage-2 file to
+    ``RUN/stage2.pt``."""
+    candidate: str = field(default="canon", metadata=cli(choices=crop_candidates))
+    """Crop network (``so3pose.models.crop_nets``): ``canon`` (equivariant frame + plain
+    network), ``vn`` (VN encoder + E2I + equivariant head) or ``plain`` (not equivariant)."""
+    obj_ids: list[int] | None = None
+    """Objects to learn; ``None``: every object of the datasets' models_info."""
+    train_splits: list[str] | None = field(
+        default=None, metadata=cli(flag="--split", metavar="NAME")
+    )
+    """Splits to cut training crops from; ``None``: every split folder whose name starts with
+    ``train``."""
+    val_split: str | None = field(default=None, metadata=cli(metavar="NAME"))
+    """Held-out split of the first dataset, scored at every evaluation (``None``: ``test``
+    when the dataset has it, else no held-out score)."""
+    minutes: float | None = field(default=None, metadata=cli(group="budget"))
+    """Budget in CPU minutes of this process spent in training steps (``time.process_time``:
+    all threads; evaluations and crop caches not counted)."""
+    steps: int | None = field(default=None, metadata=cli(group="budget"))
+    """Optimizer steps to train (instead of ``minutes``)."""
+    batch_size: int = 16
+    """Crops per step."""
+    n_points: int = field(default=128, metadata=cli(flag="--points", metavar="N"))
+    """Points drawn per crop per step (also at inference)."""
+    store: int = field(default=256, metadata=cli(metavar="N"))
+    """Points stored per crop in the crop caches."""
+    crops_per_instance: int = 2
+    """Training crops cut per ground-truth instance (each with its own segmentation error)."""
+    seg_noise: int = field(default=2, metadata=cli(metavar="PX"))
+    """Segmentation errors of the training crops: the visible mask eroded or dilated by up to
+    this many pixels."""
+    n_keypoints: int = 8
+    """Keypoints per object (farthest-point sampled on the model surface), plus the centre."""
+    lr: float = 1e-3
+    """Learning rate of Adam (constant)."""
+    eval_every: float = field(default=4.0, metadata=cli(metavar="MIN"))
+    """CPU minutes between evaluations; each writes the held-out score, the training state and
+    ``RUN/stage2.pt``."""
+    eval_stride: int = field(default=2, metadata=cli(metavar="N"))
+    """Score every N-th held-out crop at the evaluations."""
+    threads: int = 1
+    """torch CPU threads (the budget counts the CPU time of all of them)."""
+    seed: int = 0
+    """Seed of the initial weights, the crop draws of each step and the colour jitter."""
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`So3poseError` naming the offending option."""
+        if not self.data:
+            raise So3poseError("--data: give at least one BOP dataset folder")
+        if self.candidate not in crop_candidates():
+            raise So3poseError(
+                f"--candidate {self.candidate!r}: choose one of {', '.join(crop_candidates())}"
+            )
+        if self.minutes is not None and self.steps is not None:
+            raise So3poseError("give only one of --minutes and --steps")
+        if self.minutes is None and self.steps is None:
+            self.minutes = 25.0
+        _require_positive_ints(self, ("steps", "batch_size", "n_points", "store",
+                                      "crops_per_instance", "n_keypoints", "eval_stride",
+                                      "threads"))  # fmt: skip
+        for name in ("minutes", "lr", "eval_every"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise So3poseError(f"--{name.replace('_', '-')} must be positive")
+        if self.n_points > self.store:
+            raise So3poseError(f"--points {self.n_points}: must be at most --store {self.store}")
+        if self.seg_noise < 0:
+            raise So3poseError("--seg-noise must be >= 0")
+        if self.obj_ids is not None and (not self.obj_ids or min(self.obj_ids) < 1):
+            raise So3poseError("--obj-ids must be positive BOP object ids")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
 
 
 @dataclass(kw_only=True)

@@ -25,7 +25,10 @@ looks like comes from the field itself:
   that building the parser imports no model code) and ``group`` (options of one group name are
   mutually exclusive).
 
-Fields without a default are required options. A value that argparse cannot convert is the
+Fields without a default are required options. :func:`given_flags` tells which fields of a
+dataclass were given on the command line (``so3pose train`` refuses the options of the stage it
+does not run), :func:`field_help` is one field's help text (to describe an option that two
+dataclasses share). A value that argparse cannot convert is the
 usual argparse usage error; the structured types (lists of ints, ``KEY=VALUE``, tuples) are
 converted in :func:`config_from_args` and raise :class:`So3poseError` naming the option, which
 the CLI prints as one line.
@@ -157,10 +160,43 @@ def _show(value: Any) -> str:
     return str(value)
 
 
+def field_help(cls: type, name: str) -> str:
+    """The help text of one field (its docstring as one paragraph) with its default."""
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    text = _plain(field_docs(cls).get(name) or f.metadata.get("help", ""))
+    default = _default(f)
+    if default is dataclasses.MISSING or default is None or default == {}:
+        return text
+    return f"{text} (default: {_show(default).replace('%', '%%')})"
+
+
+def given_flags(
+    cls: type, args: argparse.Namespace, names: Sequence[str] | None = None
+) -> list[str]:
+    """The options of the fields of ``cls`` (all, or ``names``) given on the command line.
+
+    A field counts as given when its parsed value is not the "not given" value that
+    :func:`add_config_arguments` set (None, or a bool flag's default).
+    """
+    out = []
+    for f in dataclasses.fields(cls):
+        if (names is not None and f.name not in names) or not hasattr(args, f.name):
+            continue
+        default = _default(f)
+        unset = bool(default) if _kind(f.type) == "bool" and default is not None else None
+        if getattr(args, f.name) != unset:
+            out.append(flag_of(f))
+    return out
+
+
 def add_config_arguments(
-    parser: argparse.ArgumentParser, cls: type, skip: Sequence[str] = ()
+    parser: Any, cls: type, skip: Sequence[str] = (), extra_notes: dict[str, str] | None = None
 ) -> None:
-    """Add one option per field of the dataclass ``cls`` (except ``skip``) to ``parser``."""
+    """Add one option per field of the dataclass ``cls`` (except ``skip``) to ``parser``.
+
+    ``parser``: an ``argparse.ArgumentParser`` or one of its argument groups. ``extra_notes``:
+    field name -> text appended to that option's help.
+    """
     docs = field_docs(cls)
     groups: dict[str, Any] = {}
     fields = [f for f in dataclasses.fields(cls) if f.name not in skip]
@@ -208,6 +244,8 @@ def add_config_arguments(
         if not required and default is not None and kind != "bool" and default != {}:
             notes.append(f"default: {_show(default).replace('%', '%%')}")
         kw["help"] = help_text + (f" ({'; '.join(notes)})" if notes else "")
+        if extra_notes and f.name in extra_notes:
+            kw["help"] += " " + extra_notes[f.name]
         target: Any = parser
         if "group" in cli:
             if cli["group"] not in groups:

@@ -10,6 +10,11 @@ Run folder ``RUN/``:
     ``log.jsonl``         metrics, one JSON record per line (``train`` per step, ``val`` per
                           validation, ``resume``; after a resume, the steps redone since the
                           last checkpoint appear twice, the later records being the kept ones)
+    ``stage2/``           the crop-network training of ``so3pose train --stage 2`` (config,
+                          crop caches, ``checkpoint.pt``, ``curve.csv``; see
+                          :mod:`so3pose.engine.train_crops`)
+    ``stage2.pt``         its crop network, attached to the run's checkpoints
+                          (:mod:`so3pose.stage2`)
 """
 
 from dataclasses import dataclass

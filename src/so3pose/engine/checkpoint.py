@@ -96,6 +96,22 @@ def resolve_checkpoint(path: str | Path) -> Path:
     return path
 
 
+def read_torch_file(
+    path: Path, what: str = "checkpoint", map_location: str | torch.device = "cpu"
+) -> Any:
+    """``torch.load(path, weights_only=True)``; So3poseError naming ``what`` and the file when it
+    is missing or unreadable (corrupt zip, truncated file, unpickling refused, ...)."""
+    if not path.is_file():
+        raise So3poseError(f"{what} not found: {path}")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unreadable file is one error
+        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise So3poseError(
+            f"cannot read {what} {path}: corrupt or not a {what} ({reason[:120]})"
+        ) from None
+
+
 def load_checkpoint(
     path: str | Path,
     expected_model_config: dict[str, Any] | None = None,
@@ -112,15 +128,7 @@ def load_checkpoint(
         So3poseError: missing, corrupt or foreign file, or a checkpoint of another config.
     """
     path = Path(path)
-    if not path.is_file():
-        raise So3poseError(f"checkpoint not found: {path}")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as e:  # corrupt zip, truncated file, unpickling refused, ...
-        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise So3poseError(
-            f"cannot read checkpoint {path}: corrupt or not a checkpoint ({reason[:120]})"
-        ) from None
+    ckpt = read_torch_file(path, "checkpoint", map_location)
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise So3poseError(f"{path} is not a so3pose checkpoint")
     if ckpt.get("version") != VERSION:

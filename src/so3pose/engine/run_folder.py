@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch.utils.data import Subset
 
-from so3pose.config import TrainConfig
+from so3pose.config import CropTrainConfig, TrainConfig
 from so3pose.engine import RunPaths
 from so3pose.engine.distributed import DistInfo, barrier
 from so3pose.engine.logging_utils import write_json_atomic
@@ -51,7 +51,7 @@ def train_splits(dataset: Path, wanted: list[str] | None) -> list[str]:
     return names
 
 
-def resolve_objects(cfg: TrainConfig):
+def resolve_objects(cfg: TrainConfig | CropTrainConfig):
     """obj_ids, models_info and the models folder of each object, over all datasets."""
     from so3pose.data import bop
 
@@ -62,6 +62,8 @@ def resolve_objects(cfg: TrainConfig):
         if not path.is_dir():
             raise So3poseError(f"--data {d}: folder not found")
         info_path = path / "models" / "models_info.json"
+        if not info_path.is_file():
+            raise So3poseError(f"--data {d}: no models/models_info.json (not a BOP dataset)")
         for obj_id, info in bop.load_models_info(info_path).items():
             if obj_id not in infos:
                 infos[obj_id], models_dir[obj_id] = info, path / "models"
