@@ -285,3 +285,132 @@ def test_predict_cli_onnx_backend(checkpoint, tmp_path):
         assert np.allclose(a["R"], b["R"], atol=1e-3) and np.allclose(a["t"], b["t"], atol=1e-4)
     assert main([*base, "--out", str(tmp_path / "x.json"), "--backend", "onnx",
                  "--onnx", str(tmp_path / "missing.onnx")]) != 0  # fmt: skip
+
+
+# ---- stage 2: the crop network ----------------------------------------------------------------
+
+
+def _crop_net(candidate: str, seed: int = 0, n_classes: int = 3) -> torch.nn.Module:
+    """A crop network with batch-norm statistics of a few batches (BN is not the identity)."""
+    from so3pose.models.crop_nets import make_crop_net
+
+    torch.manual_seed(seed)
+    net = make_crop_net(candidate, n_classes, 9).train()
+    with torch.no_grad():
+        for s in range(3):
+            net(*_crops(4, 64, seed=10 + s, n_classes=n_classes))
+    return net.eval()
+
+
+def _crops(b: int, n: int, seed: int = 1, n_classes: int = 3) -> tuple[torch.Tensor, ...]:
+    from so3pose.export import crop_example_inputs
+
+    net = type("Classes", (), {"n_classes": n_classes, "knn_k": lambda self, p: 2})()
+    return crop_example_inputs(net, n, batch_size=b, seed=seed)[:4]  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("candidate", ["canon", "vn", "plain"])
+def test_crop_onnx_matches_pytorch(tmp_path, candidate):
+    from so3pose.export import export_crop_onnx
+    from so3pose.runtime_onnx import OnnxCropNetwork
+
+    net = _crop_net(candidate)
+    path = export_crop_onnx(net, tmp_path / "crop.onnx", n_points=100, metadata={"x": 1})
+    meta = read_metadata(path)
+    assert meta["kind"] == "crop-network" and meta["n_out"] == 9 and meta["x"] == 1
+    onnx_net = OnnxCropNetwork(path, threads=1)
+    for b, n in ((5, 128), (1, 40), (2, 300)):  # other crop counts and sizes than exported
+        crops = _crops(b, n)
+        with torch.no_grad():
+            ref = net(*crops)
+        out = onnx_net(*crops)
+        assert out.shape == ref.shape == (b, 9, n, 3) and float(ref.abs().max()) > 1e-2
+        assert float((out - ref).abs().max()) <= 1e-5, (b, n)
+    lazy = OnnxCropNetwork(net=net, threads=1)(*_crops(3, 64))  # exported on first use
+    with torch.no_grad():
+        assert float((lazy - net(*_crops(3, 64))).abs().max()) <= 1e-5
+    other = _crop_net(candidate, seed=5)  # the comparison can fail
+    with torch.no_grad():
+        assert float((onnx_net(*_crops(2, 64)) - other(*_crops(2, 64))).abs().max()) > 1e-3
+
+
+def test_crop_onnx_bad_files(exported, tmp_path):
+    from so3pose.runtime_onnx import OnnxCropNetwork
+
+    _, stage1_file = exported
+    with pytest.raises(So3poseError, match="not an so3pose crop-network export"):
+        OnnxCropNetwork(stage1_file)
+    with pytest.raises(So3poseError, match="not found"):
+        OnnxCropNetwork(tmp_path / "missing.onnx")
+
+
+@pytest.fixture()
+def stage2_checkpoint(checkpoint, tmp_path):
+    """A copy of ``checkpoint`` with a (random) canon crop stage for its objects beside it.
+
+    Stage 1's centre offsets are zeroed: its centre votes then lie on the frame's surface, so
+    that the balls of stage 2 hold pixels and crops are cut."""
+    import shutil
+
+    from so3pose.stage2 import CropStage, save_crop_stage
+
+    run = tmp_path / "run"
+    shutil.copytree(checkpoint, run)
+    doc = torch.load(run / "checkpoints" / "last.pt", weights_only=True)
+    for name in ("ctr_head.mlp.3.weight", "ctr_head.mlp.3.bias"):
+        doc["model"][name].zero_()
+    torch.save(doc, run / "checkpoints" / "last.pt")
+    kp = {o: np.random.default_rng(o).uniform(-0.05, 0.05, (9, 3)) for o in (1, 2, 3)}
+    save_crop_stage(run / "stage2.pt", CropStage(_crop_net("canon"), [1, 2, 3], kp, 128, "canon"))
+    return run
+
+
+def _same_poses(est_t, est_o) -> None:
+    """Torch and ONNX estimators give the same poses of ``_frame()``, stage 2 cutting crops."""
+    rgb, depth, K = _frame()
+    n_before = est_o.stage2.n_crops
+    poses_t, poses_o = est_t.predict(rgb, depth, K), est_o.predict(rgb, depth, K)
+    assert est_o.stage2.n_crops > n_before and poses_t
+    assert [p[0] for p in poses_t] == [p[0] for p in poses_o]
+    for (_, R1, t1, s1), (_, R2, t2, s2) in zip(poses_t, poses_o, strict=True):
+        assert np.allclose(R1, R2, atol=1e-4) and np.allclose(t1, t2, atol=1e-5)
+        assert abs(s1 - s2) < 1e-4
+
+
+def test_export_writes_the_crop_network_and_onnx_runs_it(stage2_checkpoint, tmp_path, capsys):
+    from so3pose.cli import main
+    from so3pose.runtime_onnx import OnnxCropNetwork, load_estimator
+    from so3pose.stage2 import save_crop_stage
+
+    out = tmp_path / "model.onnx"
+    argv = ["export", "--run", str(stage2_checkpoint), "--out", str(out),
+            "--image-size", f"{SIZE[0]}x{SIZE[1]}"]  # fmt: skip
+    assert main(argv) == 0
+    crop = tmp_path / "model.stage2.onnx"
+    assert "stage-2 canon crop network" in capsys.readouterr().out and crop.is_file()
+    meta = read_metadata(crop)
+    assert meta["obj_ids"] == [1, 2, 3] and meta["n_points"] == 128
+    est_o = load_estimator(stage2_checkpoint, "cpu", "onnx", onnx_path=out, threads=1)
+    assert isinstance(est_o.stage2.net, OnnxCropNetwork) and est_o.stage2.net.net is None
+    _same_poses(load_estimator(stage2_checkpoint, "cpu"), est_o)
+    stage = load_estimator(stage2_checkpoint, "cpu").stage2  # a re-trained stage 2 ...
+    stage.net = _crop_net("canon", seed=3)
+    save_crop_stage(stage2_checkpoint / "stage2.pt", stage)
+    with pytest.raises(So3poseError, match="was not exported from"):  # ... not with a stale graph
+        load_estimator(stage2_checkpoint, "cpu", "onnx", onnx_path=out)
+
+
+def test_onnx_backend_exports_the_crop_network_on_first_use(stage2_checkpoint):
+    from so3pose.runtime_onnx import OnnxCropNetwork, load_estimator
+
+    est_o = load_estimator(stage2_checkpoint, "cpu", "onnx", threads=1)
+    assert isinstance(est_o.stage2.net, OnnxCropNetwork) and est_o.stage2.net.net is not None
+    _same_poses(load_estimator(stage2_checkpoint, "cpu"), est_o)
+    assert load_estimator(stage2_checkpoint, "cpu", "onnx", stage2=False).stage2 is None
+
+
+def test_export_no_stage2(stage2_checkpoint, tmp_path):
+    from so3pose.export import export_run
+
+    written = export_run(stage2_checkpoint, tmp_path / "m.onnx", SIZE, stage2=False)
+    assert written == [tmp_path / "m.onnx"] and not (tmp_path / "m.stage2.onnx").exists()

@@ -16,16 +16,32 @@ adaptive average pooling for bins that do not divide the map: the pyramid poolin
 exported as the equivalent products with fixed averaging matrices, see
 :class:`MatrixAdaptiveAvgPool2d`), and recorded with the model config, the
 object ids and the source checkpoint in the ONNX metadata (``so3pose`` key, JSON).
+
+Stage 2 (:mod:`so3pose.stage2`): the crop network is a second graph, :class:`ExportedCropNetwork`
+(:meth:`so3pose.models.crop_nets._CropNet.offsets`, the kNN graph again an input; its neighbour
+gathers exported as row gathers like stage 1's), written beside the first as
+``<name>.stage2.onnx`` (:func:`stage2_onnx_path`) by :func:`export_run` when the run has a
+stage 2::
+
+    points   (B, N, 3)  crop points minus their mean, metres     offsets (B, K + 1, N, 3) metres
+    normals  (B, N, 3)                                           (point minus keypoint)
+    rgb      (B, N, 3)  float32 colours in [0, 1]
+    cls      (B,)       int64 class index into the stage's object ids
+    knn_idx  (B, N, k)  int64, of ``points``
+
+B (the crops of a frame) and N are dynamic. Its metadata names the stage-2 file it came from and
+that file's SHA-256, so that a re-trained stage 2 is not run with a stale graph.
 """
 
 import contextlib
 import copy
+import hashlib
 import json
 import math
 import os
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import Tensor, nn
@@ -34,6 +50,10 @@ from so3pose.errors import So3poseError
 
 INPUT_NAMES = ("rgb", "points", "normals", "pix_idx", "knn_idx")
 OUTPUT_NAMES = ("seg_logits", "kp_ofst", "ctr_ofst")
+CROP_INPUT_NAMES = ("points", "normals", "rgb", "cls", "knn_idx")
+CROP_OUTPUT_NAMES = ("offsets",)
+CROP_KIND = "crop-network"
+"""``kind`` in the metadata of a crop-network export."""
 DEFAULT_OPSET = 17
 METADATA_KEY = "so3pose"
 
@@ -209,8 +229,6 @@ def export_onnx(
     Raises:
         So3poseError: bad sizes, or the exporter failed (message names the file).
     """
-    import onnx
-
     path = Path(path)
     H, W = (int(s) for s in image_size)
     if H < 8 or W < 8 or n_points < 1:
@@ -230,6 +248,30 @@ def export_onnx(
         "kp_ofst": {0: "batch", 2: "n_points"},
         "ctr_ofst": {0: "batch", 2: "n_points"},
     }
+    meta = {
+        "image_size": [H, W],
+        "k": int(model_cfg(model).graph_k),
+        "n_keypoints": int(model_cfg(model).n_keypoints),
+        "n_objects": int(model_cfg(model).n_objects),
+        "model_name": str(model_cfg(model).name),
+        **(metadata or {}),
+    }
+    names = (INPUT_NAMES, OUTPUT_NAMES)
+    return _trace_to_onnx(wrapper, inputs, path, names, dynamic, opset, meta)
+
+
+def _trace_to_onnx(
+    wrapper: nn.Module,
+    inputs: tuple[Tensor, ...],
+    path: Path,
+    names: tuple[tuple[str, ...], tuple[str, ...]],
+    dynamic: dict[str, dict[int, str]],
+    opset: int,
+    meta: dict[str, Any],
+) -> Path:
+    """Trace ``wrapper`` (row gathers in place) into ``path`` with ``meta`` (atomic write)."""
+    import onnx
+
     tmp = path.with_name(path.name + ".tmp")
     try:
         with warnings.catch_warnings(), torch.no_grad(), _row_gather():
@@ -238,22 +280,14 @@ def export_onnx(
                 wrapper,
                 inputs,
                 str(tmp),
-                input_names=list(INPUT_NAMES),
-                output_names=list(OUTPUT_NAMES),
+                input_names=list(names[0]),
+                output_names=list(names[1]),
                 dynamic_axes=dynamic,
                 opset_version=opset,
                 do_constant_folding=True,
                 dynamo=False,
             )
         proto = onnx.load(str(tmp))
-        meta = {
-            "image_size": [H, W],
-            "k": int(model_cfg(model).graph_k),
-            "n_keypoints": int(model_cfg(model).n_keypoints),
-            "n_objects": int(model_cfg(model).n_objects),
-            "model_name": str(model_cfg(model).name),
-            **(metadata or {}),
-        }
         entry = proto.metadata_props.add()
         entry.key, entry.value = METADATA_KEY, json.dumps(meta)
         onnx.save(proto, str(tmp))
@@ -266,6 +300,93 @@ def export_onnx(
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+class ExportedCropNetwork(nn.Module):
+    """A stage-2 crop network as a pure tensor function (no input checks, kNN given).
+
+    Args:
+        net: a crop network of :mod:`so3pose.models.crop_nets` (used in eval mode).
+    """
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(
+        self, points: Tensor, normals: Tensor, rgb: Tensor, cls: Tensor, knn_idx: Tensor
+    ) -> Tensor:
+        """``(B, K + 1, N, 3)`` offsets, as the network's ``forward`` with ``knn_idx`` given."""
+        return self.net.offsets(points, normals, rgb, cls, knn_idx)  # type: ignore[operator]
+
+
+def crop_example_inputs(
+    net: nn.Module, n_points: int, batch_size: int = 2, seed: int = 0
+) -> tuple[Tensor, ...]:
+    """Random crop inputs of the right shapes: centred points of ~5 cm, unit normals, colours,
+    class indices, and the points' kNN graph (:data:`CROP_INPUT_NAMES` order)."""
+    from so3pose.nn.knn import knn_indices
+
+    g = torch.Generator().manual_seed(seed)
+    points = torch.randn(batch_size, n_points, 3, generator=g) * 0.05
+    points = points - points.mean(dim=1, keepdim=True)
+    normals = nn.functional.normalize(torch.randn(batch_size, n_points, 3, generator=g), dim=-1)
+    rgb = torch.rand(batch_size, n_points, 3, generator=g)
+    cls = torch.randint(0, int(getattr(net, "n_classes", 1)), (batch_size,), generator=g)
+    knn = knn_indices(points, net.knn_k(points))  # type: ignore[operator]
+    return points, normals, rgb, cls, knn
+
+
+def export_crop_onnx(
+    net: nn.Module,
+    path: str | Path,
+    n_points: int = 128,
+    opset: int = DEFAULT_OPSET,
+    metadata: dict[str, Any] | None = None,
+) -> Path:
+    """Export a stage-2 crop network to an ONNX file (written atomically).
+
+    Args:
+        net: the crop network (``vn``, ``canon`` or ``plain``; put in eval mode here).
+        path: output ``.onnx`` file.
+        n_points: N of the example inputs (the exported N and B axes are dynamic).
+        opset: ONNX opset version.
+        metadata: extra JSON-serialisable entries for the ``so3pose`` metadata.
+
+    Raises:
+        So3poseError: not a crop network, or the exporter failed (message names the file).
+    """
+    path = Path(path)
+    if not callable(getattr(net, "offsets", None)) or not hasattr(net, "enc"):
+        raise So3poseError(f"expected an so3pose crop network, got {type(net).__name__}")
+    if path.parent and not path.parent.exists():
+        raise So3poseError(f"--out {path}: folder {path.parent} does not exist")
+    net = exportable_copy(net)
+    inputs = crop_example_inputs(net, max(int(n_points), 2))
+    per_point = {0: "crops", 1: "n_points"}
+    dynamic = {name: per_point for name in ("points", "normals", "rgb", "knn_idx")}
+    dynamic.update(cls={0: "crops"}, offsets={0: "crops", 2: "n_points"})
+    meta = {
+        "kind": CROP_KIND,
+        "k": int(cast(Any, net).enc.graph_k),
+        "n_classes": int(getattr(net, "n_classes", 0)),
+        "n_out": int(getattr(net, "n_out", 0)),
+        **(metadata or {}),
+    }
+    names = (CROP_INPUT_NAMES, CROP_OUTPUT_NAMES)
+    wrapper = ExportedCropNetwork(net).eval()
+    return _trace_to_onnx(wrapper, inputs, path, names, dynamic, opset, meta)
+
+
+def stage2_onnx_path(path: str | Path) -> Path:
+    """The crop-network file beside a stage-1 export: ``<name>.onnx`` -> ``<name>.stage2.onnx``."""
+    path = Path(path)
+    return path.with_name(path.stem + ".stage2.onnx")
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 (hex) of a file's bytes (stage-2 files are about a megabyte)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def read_metadata(path: str | Path) -> dict[str, Any]:
@@ -288,8 +409,9 @@ def export_run(
     image_size: tuple[int, int] | None = None,
     n_points: int | None = None,
     opset: int = DEFAULT_OPSET,
-) -> Path:
-    """Export the network of a trained run (``so3pose export``).
+    stage2: bool = True,
+) -> list[Path]:
+    """Export the network(s) of a trained run (``so3pose export``).
 
     Args:
         run: run folder (``checkpoints/best.pt``, else ``last.pt``) or checkpoint file.
@@ -298,11 +420,16 @@ def export_run(
             run's ``image_scale``; default: the model config's ``image_size``.
         n_points: N of the example inputs (default: the run's; N is dynamic anyway).
         opset: ONNX opset.
+        stage2: also export the run's stage-2 crop network, when it has one, to
+            :func:`stage2_onnx_path` of ``out``.
+
+    Returns:
+        The files written: ``out``, then the crop network's when there is one.
     """
     from so3pose.engine.checkpoint import resolve_checkpoint
     from so3pose.estimator import Estimator
 
-    est = Estimator.from_checkpoint(run, device="cpu")
+    est = Estimator.from_checkpoint(run, device="cpu", stage2=stage2)
     cfg = model_cfg(est.model)
     size = tuple(image_size) if image_size else tuple(cfg.image_size)
     meta = {
@@ -311,4 +438,21 @@ def export_run(
         "image_scale": est.image_scale,
         "n_points": est.n_points,
     }
-    return export_onnx(est.model, out, n_points or est.n_points, size, opset, meta)  # type: ignore[arg-type]
+    written = [export_onnx(est.model, out, n_points or est.n_points, size, opset, meta)]  # type: ignore[arg-type]
+    if est.stage2 is not None:
+        written.append(export_crop_stage(est.stage2, stage2_onnx_path(out), opset))
+    return written
+
+
+def export_crop_stage(stage: Any, path: str | Path, opset: int = DEFAULT_OPSET) -> Path:
+    """Export the crop network of a :class:`so3pose.stage2.CropStage` loaded from a file, with
+    that file's path and SHA-256, candidate, object ids and points per crop as metadata."""
+    source = getattr(stage, "source", None)
+    meta = {
+        "stage2_file": str(source) if source is not None else None,
+        "stage2_sha256": file_sha256(source) if source is not None else None,
+        "candidate": stage.candidate,
+        "obj_ids": stage.obj_ids,
+        "n_points": stage.n_points,
+    }
+    return export_crop_onnx(stage.net, path, stage.n_points, opset, meta)

@@ -10,6 +10,12 @@ The ONNX file is either given (``so3pose export``; its image size is fixed) or, 
 ``model=...`` instead of a path, exported on first use for each image size met (kept in a
 temporary folder for the life of the object).
 
+A run with a stage 2 (:mod:`so3pose.stage2`) runs its crop network in ONNX Runtime too
+(:class:`OnnxCropNetwork`, in place of the torch network of the :class:`CropStage`): from
+``<name>.stage2.onnx`` beside a given ``<name>.onnx`` when that file exists (it must come from
+the run's stage-2 file: same SHA-256), else exported on first use. Cutting the crops and fitting
+their votes stay in numpy/torch.
+
     >>> est = onnx_estimator("runs/demo")                       # doctest: +SKIP
     >>> est.predict(rgb, depth, K)                              # doctest: +SKIP
 """
@@ -17,14 +23,25 @@ temporary folder for the life of the object).
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
 from so3pose.errors import So3poseError
-from so3pose.export import INPUT_NAMES, OUTPUT_NAMES, export_onnx, model_cfg, read_metadata
+from so3pose.export import (
+    CROP_INPUT_NAMES,
+    CROP_KIND,
+    INPUT_NAMES,
+    OUTPUT_NAMES,
+    export_crop_onnx,
+    export_onnx,
+    file_sha256,
+    model_cfg,
+    read_metadata,
+    stage2_onnx_path,
+)
 from so3pose.nn.knn import knn_indices
 
 
@@ -44,7 +61,21 @@ def _session(path: Path, threads: int | None):
         raise So3poseError(f"{path}: cannot load the ONNX model ({e})") from None
 
 
-class OnnxNetwork:
+class _OnCpu:
+    """``eval`` and ``to`` of an ``nn.Module``, for networks that run in ONNX Runtime (CPU)."""
+
+    def eval(self):
+        """No-op (API parity with ``nn.Module``)."""
+        return self
+
+    def to(self, device: Any):
+        """ONNX Runtime runs on the CPU here; other devices are refused."""
+        if torch.device(device).type != "cpu":
+            raise So3poseError("the ONNX backend runs on the CPU only (use --device cpu)")
+        return self
+
+
+class OnnxNetwork(_OnCpu):
     """The SO(3)-Pose network in ONNX Runtime (CPU), called like ``PoseNet``.
 
     Args:
@@ -82,16 +113,6 @@ class OnnxNetwork:
             self._sessions[self.fixed_size] = _session(path, threads)
         elif self.k is None:
             self.k = int(model_cfg(model).graph_k)
-
-    def eval(self) -> "OnnxNetwork":
-        """No-op (API parity with ``nn.Module``)."""
-        return self
-
-    def to(self, device: Any) -> "OnnxNetwork":
-        """ONNX Runtime runs on the CPU here; other devices are refused."""
-        if torch.device(device).type != "cpu":
-            raise So3poseError("the ONNX backend runs on the CPU only (use --device cpu)")
-        return self
 
     def session(self, size: tuple[int, int]):
         """The inference session for RGB inputs of ``size`` (exporting it if needed)."""
@@ -143,7 +164,76 @@ class OnnxNetwork:
         return {n: torch.from_numpy(np.asarray(o)) for n, o in zip(OUTPUT_NAMES, outs, strict=True)}
 
 
-def onnx_estimator(run: str | Path, onnx_path: str | Path | None = None, threads=None):
+class OnnxCropNetwork(_OnCpu):
+    """A stage-2 crop network in ONNX Runtime (CPU), called like the torch one.
+
+    Args:
+        path: a crop-network export (:func:`so3pose.export.export_crop_onnx`), or None to
+            export ``net`` on first use.
+        net: the torch crop network (needed when ``path`` is None).
+        threads: intra-op threads of ONNX Runtime (default: ``torch.get_num_threads()``).
+    """
+
+    def __init__(
+        self, path: str | Path | None = None, net: nn.Module | None = None, threads=None
+    ) -> None:
+        if path is None and net is None:
+            raise So3poseError("OnnxCropNetwork needs an ONNX file or a crop network to export")
+        self.net, self.threads, self._session = net, threads, None
+        self._tmp: tempfile.TemporaryDirectory | None = None
+        if path is not None:
+            path = Path(path)
+            if not path.is_file():
+                raise So3poseError(f"ONNX model not found: {path}")
+            meta = read_metadata(path)
+            if meta.get("kind") != CROP_KIND:
+                raise So3poseError(f"{path}: not an so3pose crop-network export")
+            self.k, self.n_classes = int(meta["k"]), int(meta["n_classes"])
+            self._session = _session(path, threads)
+        else:
+            assert net is not None
+            self.k = int(cast(Any, net).enc.graph_k)
+            self.n_classes = int(cast(Any, net).n_classes)
+
+    def session(self):
+        """The inference session (exporting the torch network on first use)."""
+        if self._session is None:
+            assert self.net is not None
+            self._tmp = tempfile.TemporaryDirectory(prefix="so3pose_onnx_")
+            path = Path(self._tmp.name) / "crop_net.onnx"
+            self._session = _session(export_crop_onnx(self.net, path), self.threads)
+        return self._session
+
+    def __call__(self, points: Tensor, normals: Tensor, rgb: Tensor, cls: Tensor) -> Tensor:
+        """``(B, N, 3)`` centred points, normals, colours, ``(B,)`` classes -> ``(B, K + 1, N,
+        3)`` float32 offsets (CPU), as the torch network; the kNN graph is computed here."""
+        points = points.detach().float().cpu()
+        if points.dim() != 3 or points.shape[2] != 3 or cls.shape != points.shape[:1]:
+            raise So3poseError(f"bad crop shapes: points {tuple(points.shape)}, "
+                               f"cls {tuple(cls.shape)}")  # fmt: skip
+        knn = knn_indices(points, min(self.k, points.shape[1]))
+        values = (points, normals.detach().float(), rgb.detach().float(), cls.long(), knn)
+        feeds = {n: v.cpu().numpy() for n, v in zip(CROP_INPUT_NAMES, values, strict=True)}
+        return torch.from_numpy(np.asarray(self.session().run(None, feeds)[0]))
+
+
+def _onnx_crop_stage(stage: Any, onnx_path: Path | None, threads) -> None:
+    """Swap a crop stage's torch network for :class:`OnnxCropNetwork` (see the module docs)."""
+    crop_path = None if onnx_path is None else stage2_onnx_path(onnx_path)
+    if crop_path is not None and crop_path.is_file():
+        meta = read_metadata(crop_path)
+        source = getattr(stage, "source", None)
+        if source is not None and meta.get("stage2_sha256") != file_sha256(source):
+            raise So3poseError(f"{crop_path} was not exported from {source}: re-export it with "
+                               "`so3pose export`")  # fmt: skip
+        stage.net = OnnxCropNetwork(crop_path, threads=threads)
+    else:
+        stage.net = OnnxCropNetwork(net=stage.net, threads=threads)
+
+
+def onnx_estimator(
+    run: str | Path, onnx_path: str | Path | None = None, threads=None, stage2: bool = True
+):
     """An :class:`so3pose.Estimator` of a run whose network runs in ONNX Runtime.
 
     Args:
@@ -151,10 +241,11 @@ def onnx_estimator(run: str | Path, onnx_path: str | Path | None = None, threads
         onnx_path: an exported file (``so3pose export``); None: export the run's network on
             first use for each image size.
         threads: ONNX Runtime intra-op threads.
+        stage2: attach the run's stage 2, its crop network in ONNX Runtime as well.
     """
     from so3pose.estimator import Estimator
 
-    est = Estimator.from_checkpoint(run, device="cpu")
+    est = Estimator.from_checkpoint(run, device="cpu", stage2=stage2)
     if onnx_path is not None:
         meta = read_metadata(onnx_path)
         ids = meta.get("obj_ids")
@@ -165,6 +256,8 @@ def onnx_estimator(run: str | Path, onnx_path: str | Path | None = None, threads
         est.model = OnnxNetwork(onnx_path, threads=threads)  # type: ignore[assignment]
     else:
         est.model = OnnxNetwork(model=est.model, threads=threads)  # type: ignore[assignment]
+    if est.stage2 is not None:
+        _onnx_crop_stage(est.stage2, None if onnx_path is None else Path(onnx_path), threads)
     return est
 
 
@@ -209,9 +302,7 @@ def load_estimator(
     else:
         if device == "cuda":
             raise So3poseError("--backend onnx runs on the CPU: use --device cpu or auto")
-        est = onnx_estimator(run, onnx_path, threads=threads)
-        if not stage2:
-            est.stage2 = None
+        est = onnx_estimator(run, onnx_path, threads=threads, stage2=stage2)
     if n_points is not None:
         est.n_points = int(n_points)
     if drop_plane is not None:

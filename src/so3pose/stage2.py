@@ -54,7 +54,8 @@ class CropStage:
 
     Args:
         net: a crop network, ``net(points (B,N,3) centred, normals, rgb (B,N,3) in [0,1],
-            cls (B,)) -> (B, K+1, N, 3)`` offsets (point minus keypoint, centre last).
+            cls (B,)) -> (B, K+1, N, 3)`` offsets (point minus keypoint, centre last); a torch
+            module or :class:`so3pose.runtime_onnx.OnnxCropNetwork`.
         obj_ids: BOP object id of each crop class (class index ``i`` is ``obj_ids[i]``).
         keypoints: obj_id -> (K' + 1, 3) the keypoints the network votes for, centre last
             (object frame, metres).
@@ -88,6 +89,8 @@ class CropStage:
         """Objects re-predicted from a crop so far."""
         self.n_skipped = 0
         """Objects left with stage 1's votes (fewer than ``MIN_CROP_POINTS`` pixels) so far."""
+        self.source: Path | None = None
+        """The stage-2 file it was loaded from (:func:`load_crop_stage`), else None."""
 
     def to(self, device: torch.device) -> "CropStage":
         self.net = self.net.to(device)
@@ -184,7 +187,7 @@ class CropStage:
         out = dict(outputs)
         kp_ofst, ctr_ofst = outputs["kp_ofst"].clone(), outputs["ctr_ofst"].clone()
         labels_all = outputs["seg_logits"].argmax(1).cpu().numpy()
-        device = next(self.net.parameters()).device
+        device = _net_device(self.net)
         rng = np.random.default_rng(self.seed)
         for b in range(labels_all.shape[0]):
             depth = batch["depth"][b].cpu().numpy().astype(np.float64)
@@ -232,6 +235,13 @@ class CropStage:
                 ctr_ofst[b, 0, idx] = new_t[-1]
         out["kp_ofst"], out["ctr_ofst"] = kp_ofst, ctr_ofst
         return out
+
+
+def _net_device(net: Any) -> torch.device:
+    """The device of a network's weights (the CPU for one without: an ONNX Runtime network)."""
+    params = net.parameters() if isinstance(net, torch.nn.Module) else iter(())
+    first = next(params, None)
+    return first.device if first is not None else torch.device("cpu")
 
 
 def stage2_file(run: str | Path, checkpoint: Path) -> Path | None:
@@ -293,5 +303,7 @@ def load_crop_stage(path: str | Path, obj_ids: Sequence[int] | None = None) -> C
     except RuntimeError as e:
         raise So3poseError(f"{path}: weights do not fit the {doc['candidate']} network") from e
     keypoints = {int(o): k.double().numpy() for o, k in doc["keypoints"].items()}
-    return CropStage(net, doc["obj_ids"], keypoints, int(doc["n_points"]),
-                     candidate=doc["candidate"])  # fmt: skip
+    stage = CropStage(net, doc["obj_ids"], keypoints, int(doc["n_points"]),
+                      candidate=doc["candidate"])  # fmt: skip
+    stage.source = path
+    return stage

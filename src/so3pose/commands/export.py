@@ -1,4 +1,8 @@
-"""``so3pose export``: a trained run's network as an ONNX file (voting and fitting not included)."""
+"""``so3pose export``: a trained run's network as an ONNX file (voting and fitting not included).
+
+A run with a stage 2 (``RUN/stage2.pt`` or ``<name>.stage2.pt``) also gets its crop network,
+``<out stem>.stage2.onnx`` beside ``--out``; ``--backend onnx --onnx <out>`` runs both.
+"""
 
 import argparse
 from pathlib import Path
@@ -35,6 +39,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(default: the model config's image_size); fixed in the exported graph",
     )
     parser.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
+    parser.add_argument(
+        "--no-stage2",
+        dest="stage2",
+        action="store_false",
+        help="leave out the stage-2 crop network (written by default, when the run has one, "
+        "as <out stem>.stage2.onnx)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,11 +56,17 @@ def run(args: argparse.Namespace) -> int:
     if out.suffix.lower() != ".onnx":
         raise So3poseError(f"--out {out}: expected a .onnx file name")
     require_onnx("so3pose export", ("onnx",))
-    export_run(args.run, out, image_size=size, opset=args.opset)
+    written = export_run(args.run, out, image_size=size, opset=args.opset, stage2=args.stage2)
     meta = read_metadata(out)
     h, w = meta["image_size"]
     print(
         f"exported {meta['model_name']} network ({h}x{w} RGB input, dynamic batch and points, "
         f"objects {meta.get('obj_ids')}) to {out} ({out.stat().st_size / 1e6:.1f} MB)"
     )
+    for crop in written[1:]:
+        meta = read_metadata(crop)
+        print(
+            f"exported the stage-2 {meta['candidate']} crop network (dynamic crops and points) "
+            f"to {crop} ({crop.stat().st_size / 1e6:.1f} MB)"
+        )
     return 0
