@@ -257,17 +257,17 @@ class CropTrainConfig:
         self.validate()
 
     def validate(self) -> None:
-        """Raise :class:`So3poseError` naming the offending option."""
+        """Raise :class:`So3poseError` naming the offending option; no budget: 25 minutes."""
+        if self.minutes is not None and self.steps is not None:
+            raise So3poseError("give only one of --minutes and --steps")
+        if self.minutes is None and self.steps is None:
+            self.minutes = 25.0
         if not self.data:
             raise So3poseError("--data: give at least one BOP dataset folder")
         if self.candidate not in crop_candidates():
             raise So3poseError(
                 f"--candidate {self.candidate!r}: choose one of {', '.join(crop_candidates())}"
             )
-        if self.minutes is not None and self.steps is not None:
-            raise So3poseError("give only one of --minutes and --steps")
-        if self.minutes is None and self.steps is None:
-            self.minutes = 25.0
         _require_positive_ints(self, ("steps", "batch_size", "n_points", "store",
                                       "crops_per_instance", "n_keypoints", "eval_stride",
                                       "threads"))  # fmt: skip

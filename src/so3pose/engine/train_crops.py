@@ -198,6 +198,10 @@ class CropTrainer:
         from so3pose.engine.run_folder import resolve_objects, train_splits
 
         self.cfg, self.state_dir = cfg, Path(state_dir)
+        self.state_path = self.state_dir / "checkpoint.pt"
+        """The training state (weights, Adam, random stream, step, CPU and wall time)."""
+        self.curve_path = self.state_dir / "curve.csv"
+        """One row per evaluation and held-out set (``FIELDS``, then % per object, mean)."""
         state = self._check_state(resume)
         ids, infos, models_dir = resolve_objects(cfg)  # every check before anything is written
         if stage1_run is not None:
@@ -251,14 +255,6 @@ class CropTrainer:
             print(f"resumed at step {self.step}, {self.cpu_used / 60:.1f} CPU-min", flush=True)
         elif self.curve_path.exists():
             self.curve_path.unlink()
-
-    @property
-    def state_path(self) -> Path:
-        return self.state_dir / "checkpoint.pt"
-
-    @property
-    def curve_path(self) -> Path:
-        return self.state_dir / "curve.csv"
 
     def _check_state(self, resume: bool) -> dict[str, Any] | None:
         """The saved state for ``resume`` (None for a fresh start); errors before any work."""
