@@ -68,9 +68,15 @@ def main() -> None:
             shutil.copyfile(stage1, ckpt)
             shutil.copyfile(file, out / f"{name}.stage2.pt")  # attached beside the checkpoint
             results[name] = {
-                split: demo.evaluate_modes(ckpt, Path(data), out / "eval" / name / split,
-                                           device="cpu", n_overlays=0, modes=("no_icp",),
-                                           jobs=2)["no_icp"]  # fmt: skip
+                split: demo.evaluate_modes(
+                    ckpt,
+                    Path(data),
+                    out / "eval" / name / split,
+                    device="cpu",
+                    n_overlays=0,
+                    modes=("no_icp",),
+                    jobs=2,
+                )["no_icp"]
                 for split, data in (("upright", args.upright), ("uniform", args.uniform))
             }
         from so3pose import scoring
