@@ -70,6 +70,7 @@ EVALUATE = RUNTIME | {
     "targets": (["--targets", "t.json"], "t.json"),
     "oracle": (["--oracle"], True),
     "workers": (["--workers", "1"], 1),
+    "jobs": (["--jobs", "2"], 2),
     "n_overlays": (["--overlays", "2"], 2),
     "symmetric_ids": (["--symmetric-ids", "1,2"], [1, 2]),
     "max_frames": (["--max-frames", "5"], 5),
