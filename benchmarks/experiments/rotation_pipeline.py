@@ -52,6 +52,7 @@ def main() -> None:
     ap.add_argument("--stage2", nargs="+", required=True, metavar="NAME=FILE")
     ap.add_argument("--stage1", default=None, help="stage-1 checkpoint (default: the shipped)")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--jobs", type=int, default=2, help="evaluation processes (same results)")
     args = ap.parse_args()
     try:
         stage1 = Path(args.stage1) if args.stage1 else demo.shipped_checkpoint()
@@ -75,7 +76,7 @@ def main() -> None:
                     device="cpu",
                     n_overlays=0,
                     modes=("no_icp",),
-                    jobs=2,
+                    jobs=args.jobs,
                 )["no_icp"]
                 for split, data in (("upright", args.upright), ("uniform", args.uniform))
             }
