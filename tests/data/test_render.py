@@ -238,3 +238,30 @@ def test_errors():
         r.render(K, [(7, np.eye(3), np.ones(3))])
     with pytest.raises(So3poseError, match="background"):
         r.render(K, [], background=np.zeros((2, 2, 3), np.uint8))
+
+
+def test_hit_distance_and_shadow_rays_against_a_box():
+    half = np.array([0.05, 0.04, 0.03])
+    box = trimesh.creation.box(2 * half)
+    R = _rot([0, 0, 1], 0.3)
+    pose = (1, R, np.array([0.1, -0.05, 0.7]))
+    r = Renderer({1: box}, H, W)
+    rng = np.random.default_rng(0)
+    o = rng.uniform(-0.3, 0.3, (400, 3)) + [0, 0, 0.2]
+    d = pose[2] + rng.uniform(-0.08, 0.08, (400, 3)) - o  # towards points near the box
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ref = _ray_box_rays(o, d, R, pose[2], half)
+    got = r.hit_distance(o, d, [pose])
+    assert np.isfinite(ref).sum() > 100 and np.array_equal(np.isfinite(got), np.isfinite(ref))
+    assert np.allclose(got[np.isfinite(ref)], ref[np.isfinite(ref)], atol=1e-6)
+    cut = np.where(np.isfinite(ref), ref, 1.0) * rng.uniform(0.5, 1.5, len(o))
+    assert np.array_equal(r.occluded(o, d, cut, [pose]), np.isfinite(ref) & (ref < cut))
+
+
+def _ray_box_rays(o, d, R, t, half):
+    """Slab-method entry distance of rays (M, 3) into a posed box, inf when missed."""
+    oo, dd = (o - t) @ R, d @ R
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (-half - oo) / dd, (half - oo) / dd
+    tmin, tmax = np.nanmax(np.minimum(t1, t2), 1), np.nanmin(np.maximum(t1, t2), 1)
+    return np.where((tmax >= tmin) & (tmin > 0), tmin, np.inf)
