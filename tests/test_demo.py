@@ -121,6 +121,8 @@ def test_split_marker_of_default_occlusion_is_the_one_written_before_it():
     assert json.loads(json.dumps(demo._stamp(spec))) == before
     tight = demo._stamp(demo.SplitSpec("test", 200, seed=1, n_distractors=(2, 4), occluders=(1, 2)))
     assert tight["n_distractors"] == (2, 4) and tight["occluders"] == (1, 2)
+    photo = demo._stamp(demo.SplitSpec("test", 200, seed=1, appearance="photo", placement="desk"))
+    assert photo["appearance"] == "photo" and photo["placement"] == "desk"
 
 
 def test_format_demo_table_places_numbers():

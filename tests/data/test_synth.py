@@ -153,6 +153,8 @@ def test_noise_and_upper_rotations(tmp_path):
         (["--objects-per-image", "4-2"], "--objects-per-image"),
         (["--camera", "/nonexistent/camera.json"], "--camera"),
         (["--sensor", "kinect"], "--sensor"),
+        (["--appearance", "glossy"], "--appearance"),
+        (["--placement", "pile"], "--placement"),
     ],
 )
 def test_bad_input_one_line_error(tmp_path, capsys, args, message):

@@ -76,6 +76,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "sensor (projector shadows, edge losses, correlated noise, 1 mm steps)",
     )
     parser.add_argument(
+        "--appearance",
+        default="basic",
+        metavar="basic|photo",
+        help="look of the RGB: one light and a procedural background, or photo: a room with "
+        "textured table, floor and walls, 2-3 coloured lights with shadows and highlights, "
+        "textured clutter, camera exposure, white balance, blur and noise (depth unchanged)",
+    )
+    parser.add_argument(
+        "--placement",
+        default="cluster",
+        metavar="cluster|desk",
+        help="objects set apart in a cluster, or desk: touching one another and some stacked "
+        "(all --distractors models in use)",
+    )
+    parser.add_argument(
         "--camera",
         default=None,
         metavar="FILE",
@@ -152,6 +167,8 @@ def run(args: argparse.Namespace) -> int:
         occluders=(oa, ob),
         sensor=args.sensor,
         camera=camera,
+        appearance=args.appearance,
+        placement=args.placement,
     )
     if not re.fullmatch(r"[A-Za-z0-9_\-]+", args.split):
         raise So3poseError(f"--split {args.split!r}: use letters, digits, '_' or '-'")

@@ -73,10 +73,20 @@ class SynthConfig:
     camera: tuple[float, float, float, float] | None = None
     """Intrinsics ``(fx, fy, cx, cy)`` in pixels at the image size; ``None``: the LineMOD camera
     scaled to the image size."""
+    appearance: str = "basic"
+    """``basic`` (one light, Lambert, procedural background) or ``photo``: a room (table,
+    floor, walls with photograph-like textures), 2-3 coloured lights with cast shadows and
+    specular highlights, clutter with random textures, camera effects on the RGB
+    (``so3pose.data.appearance``)."""
+    placement: str = "cluster"
+    """``cluster`` (objects set apart in a cluster) or ``desk``: touching one another and some
+    stacked, with every distractor model in use (``so3pose.data.clutter``)."""
 
 
 SENSORS = ("gaussian", "structured-light")
-_STAMPED_IF_CHANGED = ("occluders", "sensor", "camera")
+APPEARANCES = ("basic", "photo")
+PLACEMENTS = ("cluster", "desk")
+_STAMPED_IF_CHANGED = ("occluders", "sensor", "camera", "appearance", "placement")
 """Fields added after the first splits were made: stamped only when not at their default, so
 that the splits made before them stay valid."""
 
@@ -242,7 +252,14 @@ def sample_scene(rng: np.random.Generator, renderer: Renderer, gt_ids, distracto
     else:
         ids_d = []
     hulls = [renderer.hull(i) for i in ids + ids_d]
-    world = _place(rng, hulls, cfg.rotations)
+    if cfg.placement == "desk":
+        from so3pose.data.clutter import place_desk
+
+        upright = cfg.rotations == "upper"  # upright objects may be stacked
+        rotate = lambda g: _resting_rotation(g, cfg.rotations)  # noqa: E731
+        world = place_desk(rng, renderer, ids + ids_d, rotate, n, stack_gt=upright)
+    else:
+        world = _place(rng, hulls, cfg.rotations)
     target = np.mean([t for _, t in world[:n]], axis=0)
     H, W = cfg.height, cfg.width
     for _ in range(30):  # keep the GT object centres inside the image
@@ -264,6 +281,14 @@ def sample_scene(rng: np.random.Generator, renderer: Renderer, gt_ids, distracto
             world.append(_place_occluder(rng, renderer.hull(i), world[:n], hulls[:n], pos, cfg))
         ids_d += ids_o
     poses = [(i, R_cw @ R, R_cw @ t + t_cw) for i, (R, t) in zip(ids + ids_d, world, strict=True)]
+    if cfg.appearance == "photo":
+        from so3pose.data.appearance import draw_photo
+
+        keys = ids + ids_d
+        feet = [_footprint(renderer.hull(k), R, t) for k, (R, t) in zip(keys, world, strict=True)]
+        radii = [float(np.linalg.norm(renderer.hull(k), axis=1).max()) for k in keys]
+        photo = draw_photo(rng, R_cw, t_cw, pos, feet, radii, n, H, W)
+        return dict(gt=poses[:n], distractors=poses[n:], light=None, **photo)
     plane = None
     if cfg.background == "plane":
         plane = GroundPlane(
@@ -304,17 +329,31 @@ def render_image(
 ) -> dict:
     """Render a sampled scene: rgb, depth (m), masks and BOP gt_info of the GT instances.
 
-    With ``noise``, the RGB is jittered and blurred and the depth degraded by the ``sensor``
-    model (``SynthConfig.sensor``)."""
+    With ``noise``, the depth is degraded by the ``sensor`` model (``SynthConfig.sensor``) and,
+    in the basic look, the RGB jittered and blurred. A scene with a ``look`` (the photo
+    appearance) is shaded and developed by ``so3pose.data.appearance``; its depth is the same
+    as in the basic look."""
+    poses = scene["gt"] + scene["distractors"]
+    look = scene.get("look")
     out = renderer.render(
         K,
-        scene["gt"] + scene["distractors"],
+        poses,
         background=scene["background"],
         plane=scene["plane"],
         light=scene["light"],
+        gbuffer=look is not None,
     )
     rgb, depth = out.rgb, out.depth
-    if noise and sensor == "structured-light":
+    if look is not None:
+        from so3pose.data.appearance import develop, shade
+        from so3pose.data.sensor import structured_light_depth
+
+        rgb = develop(shade(out, K, renderer, poses, look), look.camera)
+        if noise and sensor == "structured-light":
+            depth = structured_light_depth(depth, K, rng)
+        elif noise:
+            depth = augment.add_depth_noise(depth, rng)
+    elif noise and sensor == "structured-light":
         from so3pose.data.sensor import structured_light_depth
 
         rgb = augment.blur(augment.color_jitter(rgb, rng), rng)
@@ -405,8 +444,13 @@ def synthesize(
         raise So3poseError(f"--size {cfg.height}x{cfg.width}: image too small (min 8x8)")
     if cfg.rotations not in ("uniform", "upper"):
         raise So3poseError(f"--rotations {cfg.rotations!r}: expected uniform or upper")
-    if cfg.sensor not in SENSORS:
-        raise So3poseError(f"--sensor {cfg.sensor!r}: expected one of {', '.join(SENSORS)}")
+    for name, value, allowed in (
+        ("--sensor", cfg.sensor, SENSORS),
+        ("--appearance", cfg.appearance, APPEARANCES),
+        ("--placement", cfg.placement, PLACEMENTS),
+    ):
+        if value not in allowed:
+            raise So3poseError(f"{name} {value!r}: expected one of {', '.join(allowed)}")
     if cfg.camera is not None and (len(cfg.camera) != 4 or min(cfg.camera[:2]) <= 0):
         raise So3poseError(f"--camera: expected positive fx, fy and cx, cy, got {cfg.camera}")
     all_meshes = dict(meshes)
@@ -414,7 +458,8 @@ def synthesize(
     if distractors is not None:
         ddir = _models_dir(Path(distractors))
         d_infos = bop.load_models_info(ddir / "models_info.json")
-        pick = np.random.default_rng(cfg.seed).permutation(sorted(d_infos))[:8]
+        n_models = 8 if cfg.placement == "cluster" else len(d_infos)
+        pick = np.random.default_rng(cfg.seed).permutation(sorted(d_infos))[:n_models]
         for k, i in enumerate(sorted(int(x) for x in pick)):
             rgb = np.random.default_rng([cfg.seed, i]).integers(30, 230, 3)
             with _quiet_trimesh():  # BOP YCB-V PLYs name texture images that are not there

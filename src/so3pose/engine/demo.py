@@ -69,9 +69,18 @@ class SplitSpec:
     """Clutter objects per image (with ``distractors``), drawn in this range."""
     occluders: tuple[int, int] = (0, 0)
     """``SynthConfig.occluders``: clutter objects set in front of ground-truth ones."""
+    appearance: str = "basic"
+    """``SynthConfig.appearance``: ``basic`` or ``photo``."""
+    placement: str = "cluster"
+    """``SynthConfig.placement``: ``cluster`` or ``desk`` (touching, some stacked)."""
 
 
-_STAMPED_IF_CHANGED = {"n_distractors": (0, 3), "occluders": (0, 0)}
+_STAMPED_IF_CHANGED = {
+    "n_distractors": (0, 3),
+    "occluders": (0, 0),
+    "appearance": "basic",
+    "placement": "cluster",
+}
 """SplitSpec fields added after marker version 2: stamped only when they differ from these
 defaults, so that the splits rendered before them stay valid caches."""
 
@@ -122,6 +131,8 @@ def ensure_split(data_dir: Path, spec: SplitSpec, progress: bool = True) -> bool
         distance=spec.distance,
         n_distractors=spec.n_distractors,
         occluders=spec.occluders,
+        appearance=spec.appearance,
+        placement=spec.placement,
     )
     synthesize(spec.objects, data_dir, cfg, distractors=spec.distractors, progress=progress)
     _write_json(marker, stamp)
