@@ -6,7 +6,8 @@ Per image, :func:`draw_photo` draws (from the image's generator):
   0.65-0.8 m below it, and a back wall behind the objects with, half the time, a side wall
   (:mod:`so3pose.data.textures`); the clutter objects get random solid textures;
 - 2-3 lights (directional or point) of random colour temperature (2700-6500 K) and intensity,
-  on the camera's side of the objects, and a tinted ambient term;
+  on the camera's side of the objects, and a tinted ambient term; the main light casts
+  shadows, each fill light half the time;
 - a material per object (Blinn-Phong specular strength and shininess) and per plane;
 - the camera's effects (:class:`CameraEffects`).
 
@@ -146,8 +147,12 @@ def _norm(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("ij,ij->i", x, x))
 
 
-def _to_linear(srgb):
-    return np.asarray(srgb, np.float32) ** np.float32(2.2)
+_LINEAR = (np.arange(4096, dtype=np.float32) / 4095) ** np.float32(2.2)
+
+
+def _to_linear(srgb) -> np.ndarray:
+    """sRGB-like values in [0, 1] -> linear (power 2.2), float32, by a 4096-entry table."""
+    return _LINEAR[(np.clip(np.asarray(srgb, np.float32), 0, 1) * 4095 + 0.5).astype(np.int32)]
 
 
 def _log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
@@ -198,7 +203,8 @@ def _room(rng, R_cw, t_cw, cam_pos, feet) -> tuple[list[GroundPlane], list[Mater
 
 
 def _lights(rng, R_cw, t_cw, cam_pos, centre) -> tuple[list[PhotoLight], np.ndarray]:
-    """2-3 lights from above, on the camera's side of ``centre`` (world), in the camera frame."""
+    """2-3 lights from above, on the camera's side of ``centre`` (world), in the camera frame:
+    the main one casts shadows, each fill light half the time (and softer ones)."""
     lights = []
     toward_cam = np.arctan2(*(cam_pos[:2] - centre[:2])[::-1])
     for k in range(int(rng.integers(2, 4))):
@@ -207,13 +213,15 @@ def _lights(rng, R_cw, t_cw, cam_pos, centre) -> tuple[list[PhotoLight], np.ndar
         dirw = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         power = (1.0 if k == 0 else rng.uniform(0.15, 0.6)) * rng.uniform(0.7, 1.3)
         color = kelvin_to_rgb(rng.uniform(2700, 6500)) * power
-        softness = rng.uniform(0.5, 3.0)
+        soft = rng.uniform(0.5, 3.0) if k == 0 else rng.uniform(1.5, 5.0)  # fills: larger
+        shadows = k == 0 or rng.random() < 0.5
         if rng.random() < 0.35:
-            lights.append(PhotoLight(color, direction=R_cw @ dirw, softness=softness))
+            d_cam = R_cw @ dirw
+            lights.append(PhotoLight(color, direction=d_cam, shadows=shadows, softness=soft))
         else:
             dist = rng.uniform(1.2, 3.0)
             pos = R_cw @ (centre + dist * dirw) + t_cw
-            lights.append(PhotoLight(color, position=pos, ref_dist=dist, softness=softness))
+            lights.append(PhotoLight(color, None, pos, dist, shadows, soft))
     ambient = kelvin_to_rgb(rng.uniform(3000, 9000)) * rng.uniform(0.12, 0.4)
     return lights, ambient
 
@@ -407,8 +415,9 @@ def develop(radiance: np.ndarray, cam: CameraEffects) -> np.ndarray:
     awb = (mean.mean() / mean) ** np.float32(cam.auto_white_balance)
     gains = awb * np.asarray(cam.white_balance, np.float32) * np.float32(0.18 / key * cam.exposure)
     x = x * gains.astype(np.float32)
-    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
-    r2 = ((xx - W / 2) ** 2 + (yy - H / 2) ** 2) / ((W / 2) ** 2 + (H / 2) ** 2)
+    ry = ((np.arange(H, dtype=np.float32) + 0.5 - H / 2) / (H / 2)) ** 2
+    rx = ((np.arange(W, dtype=np.float32) + 0.5 - W / 2) / (W / 2)) ** 2
+    r2 = (ry[:, None] * H**2 + rx[None, :] * W**2) / (H**2 + W**2)  # 1 at the corners
     x *= (1 - cam.vignetting * r2)[..., None]
     if cam.defocus_px >= 0.3:
         x = cv2.GaussianBlur(x, (0, 0), cam.defocus_px)
@@ -419,10 +428,10 @@ def develop(radiance: np.ndarray, cam: CameraEffects) -> np.ndarray:
     x += rng.standard_normal(x.shape, dtype=np.float32) * np.sqrt(
         cam.shot_noise * x + cam.read_noise**2
     )
-    y: np.ndarray = np.clip(x, 0, 1) ** np.float32(1 / cam.gamma)
+    curve = (np.arange(4096, dtype=np.float64) / 4095) ** (1 / cam.gamma)
     if cam.contrast != 1.0:
-        yc = y ** np.float32(cam.contrast)
-        y = yc / (yc + (1 - y) ** np.float32(cam.contrast))
+        curve = curve**cam.contrast / (curve**cam.contrast + (1 - curve) ** cam.contrast)
+    y: np.ndarray = curve.astype(np.float32)[(np.clip(x, 0, 1) * 4095 + 0.5).astype(np.int32)]
     grey = y.mean(axis=2, keepdims=True)
     y = grey + (y - grey) * np.float32(cam.saturation)
     img = (np.clip(y, 0, 1) * 255 + 0.5).astype(np.uint8)
