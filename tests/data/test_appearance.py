@@ -54,6 +54,16 @@ def test_photo_is_deterministic_differs_from_basic_and_keeps_the_depth():
     assert scene["plane"][0].R_cam_plane.shape == (3, 3) and len(scene["plane"]) >= 3
 
 
+def test_photo_with_a_background_image_has_no_planes():
+    meshes = demo_objects()
+    r = Renderer(meshes, H, W)
+    cfg = SynthConfig(height=H, width=W, appearance="photo", background="image")
+    rng = np.random.default_rng(1)
+    scene = sample_scene(rng, r, sorted(meshes), [], cfg, K)
+    img = render_image(r, scene, K, False, rng)
+    assert scene["plane"] == [] and np.array_equal(img["depth"] > 0, np.any(img["visib"], 0))
+
+
 def test_gbuffer_leaves_depth_and_masks_unchanged():
     r, _, scene = _scenes("basic", idx=1)
     poses = scene["gt"] + scene["distractors"]

@@ -245,7 +245,7 @@ def _camera(rng) -> CameraEffects:
     )
 
 
-def draw_photo(rng, R_cam_world, t_cam_world, cam_pos, feet, radii, n_gt, height, width):
+def draw_photo(rng, R_cam_world, t_cam_world, cam_pos, feet, radii, n_gt, height, width, room=True):
     """Draw the photo look of one scene.
 
     Args:
@@ -257,17 +257,22 @@ def draw_photo(rng, R_cam_world, t_cam_world, cam_pos, feet, radii, n_gt, height
         radii: per instance bounding radius of its mesh, m.
         n_gt: the first ``n_gt`` instances are ground truth (they keep their colours).
         height, width: image size, px.
+        room: the table, floor and walls (with depth); False: a photograph-like wall texture
+            as the background image only (``--background image``).
 
     Returns:
         dict with ``plane`` (list of :class:`GroundPlane`), ``background`` (H, W, 3) uint8
         where nothing is hit, and ``look`` (:class:`Look`).
     """
-    planes, plane_mats = _room(rng, R_cam_world, t_cam_world, cam_pos, feet)
+    planes, plane_mats = _room(rng, R_cam_world, t_cam_world, cam_pos, feet) if room else ([], [])
     centre = np.array([*np.mean([c for c, _ in feet], axis=0), 0.0])
     lights, ambient = _lights(rng, R_cam_world, t_cam_world, cam_pos, centre)
     mats = [Material(_log_uniform(rng, 0.02, 0.6), _log_uniform(rng, 5, 200)) for _ in feet]
     textures = {i: solid_texture(rng, radii[i]) for i in range(n_gt, len(feet))}
-    bg = cv2.resize(plane_texture(rng, "wall", 64), (width, height)) // 3
+    if room:  # seen only past the walls' edges: far and dim
+        bg = cv2.resize(plane_texture(rng, "wall", 64), (width, height)) // 3
+    else:
+        bg = cv2.resize(plane_texture(rng, "wall", 256), (width, height))
     look = Look(lights, ambient, mats, plane_mats, planes, textures, _camera(rng))
     return dict(plane=planes, background=bg, look=look)
 

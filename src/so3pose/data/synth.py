@@ -287,7 +287,8 @@ def sample_scene(rng: np.random.Generator, renderer: Renderer, gt_ids, distracto
         keys = ids + ids_d
         feet = [_footprint(renderer.hull(k), R, t) for k, (R, t) in zip(keys, world, strict=True)]
         radii = [float(np.linalg.norm(renderer.hull(k), axis=1).max()) for k in keys]
-        photo = draw_photo(rng, R_cw, t_cw, pos, feet, radii, n, H, W)
+        room = cfg.background == "plane"
+        photo = draw_photo(rng, R_cw, t_cw, pos, feet, radii, n, H, W, room=room)
         return dict(gt=poses[:n], distractors=poses[n:], light=None, **photo)
     plane = None
     if cfg.background == "plane":
