@@ -58,6 +58,15 @@ def test_synth_train_evaluate_predict(tmp_path, capsys):
                       (e / "so3pose_ds-test.csv").read_text().splitlines()]  # fmt: skip
         assert list((e / "overlays").glob("*.png"))
     assert len(rows[1]) > 1 and rows[1] == rows[2]
+    # Several modes: their scores computed in 2 processes are those computed here.
+    from so3pose.config import EvalConfig
+    from so3pose.engine.evaluate import evaluate_modes
+
+    modes = {"net": {}, "icp": {"icp": True}}
+    reports = [evaluate_modes(EvalConfig(run=str(run), dataset=str(ds), out=str(tmp_path / f"m{j}"),
+                                         device="cpu", n_overlays=0, jobs=j), modes)
+               for j in (1, 2)]  # fmt: skip
+    assert reports[0] == reports[1] and set(reports[0]) == {"net", "icp"}
     e0 = tmp_path / "jobs0"
     assert main(["evaluate", "--run", str(run), "--dataset", str(ds), "--split", "test",
                  "--out", str(e0), "--device", "cpu", "--jobs", "0"]) == 2  # fmt: skip

@@ -258,6 +258,21 @@ def _frame_results(cfg: EvalConfig, p: _Pass, outs, with_depth: bool):
         yield from pool.imap(_worker_frame, range(n))
 
 
+def _score_modes(cfg: EvalConfig, targets: Path | None, sym, outs: list[_ModeOutput]) -> list:
+    """``scoring.score_estimates_with_errors`` of each mode's estimates: in this process, or
+    with ``cfg.jobs > 1`` over as many spawned processes as there are modes (at most ``jobs``;
+    the scores do not depend on where they are computed)."""
+    from so3pose import scoring
+
+    args = [(Path(cfg.dataset), cfg.split, m.estimates, targets, sym) for m in outs]
+    if cfg.jobs <= 1 or len(args) <= 1:
+        return [scoring.score_estimates_with_errors(*a) for a in args]
+    import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(min(cfg.jobs, len(args))) as pool:
+        return pool.starmap(scoring.score_estimates_with_errors, args)
+
+
 def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[str, dict]:
     """Evaluate several refinements in one pass over the split (the network runs once a frame).
 
@@ -313,12 +328,11 @@ def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[s
             for m in outs.values():
                 bop.write_results_csv(m.csv, m.estimates)
     sym = scoring.symmetric_ids_of(dataset, cfg.symmetric_ids)
-    reports = {}
-    for name, m in outs.items():
+    for m in outs.values():
         bop.write_results_csv(m.csv, m.estimates)
-        report, errors = scoring.score_estimates_with_errors(
-            dataset, cfg.split, m.estimates, targets, sym
-        )
+    scored = _score_modes(cfg, targets, sym, list(outs.values()))
+    reports = {}
+    for (name, m), (report, errors) in zip(outs.items(), scored, strict=True):
         write_json_atomic(m.out / "report.json", dict(report))
         table = scoring.format_table(report, sym)
         (m.out / "table.txt").write_text(table + "\n")
