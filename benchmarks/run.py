@@ -471,6 +471,13 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         onnx_diff = max(float((got[k] - ref[k]).abs().max()) for k in got)
         times["network (onnx)"] = timed(lambda: net(batch), repeats)
         times["end to end (onnx)"] = timed(lambda: end_to_end(net), repeats)
+        from so3pose.runtime_onnx import OnnxCropNetwork
+
+        # the same stage 2 with its crop network in ONNX Runtime (exported once, untimed)
+        stage2.net = OnnxCropNetwork(net=crop_net, threads=torch.get_num_threads())
+        run_stage2()
+        times["stage 2 (onnx)"] = timed(run_stage2, repeats)
+        times["end to end + stage 2 (onnx)"] = timed(lambda: end_to_end_stage2(net), repeats)
 
         def net_torch():
             with torch.inference_mode():
@@ -651,6 +658,8 @@ LATENCY_ROWS = (
     ("stage 2", "stage 2 (crop network, 5 objects)"),
     ("end to end + stage 2", "end to end + stage 2, torch"),
     ("end to end (onnx)", "end to end, ONNX Runtime (no ICP)"),
+    ("stage 2 (onnx)", "stage 2, crop network in ONNX Runtime"),
+    ("end to end + stage 2 (onnx)", "end to end + stage 2, ONNX Runtime"),
 )
 
 
