@@ -45,6 +45,7 @@ TRAIN = {
     "seed": (["--seed", "3"], 3),
     "init": (["--init", "runs/x"], "runs/x"),
     "augment": (["--no-augment"], False),
+    "rgb_dropout": (["--rgb-dropout", "0.3"], 0.3),
     "amp": (["--no-amp"], False),
     "ckpt_every": (["--ckpt-every", "50"], 50),
     "val_every": (["--val-every", "25"], 25),

@@ -127,6 +127,10 @@ class TrainConfig:
     model config, objects and keypoints. Optimizer, schedule and step start afresh."""
     augment: bool = True
     """Colour and depth augmentation of the training frames."""
+    rgb_dropout: float = field(default=0.0, metadata=cli(metavar="P"))
+    """With ``augment``: probability that a training frame's colour image is replaced by flat
+    grey, so that the network learns to find the objects from the depth alone (depth transfers
+    from renders to real cameras better than colour; 0: never)."""
     amp: bool = True
     """Mixed precision on CUDA (ignored on CPU)."""
     ckpt_every: int = field(default=200, metadata=cli(metavar="STEPS"))
@@ -166,6 +170,8 @@ class TrainConfig:
             raise So3poseError("learning rates must satisfy 0 < lr_min <= lr_max")
         if self.device not in DEVICES:
             raise So3poseError(f"--device {self.device!r}: choose auto, cpu or cuda")
+        if not 0.0 <= self.rgb_dropout <= 1.0:
+            raise So3poseError(f"--rgb-dropout {self.rgb_dropout}: a probability in [0, 1]")
         if not self.weight_decay >= 0:
             raise So3poseError("--weight-decay must be >= 0")
         if self.workers < 0:

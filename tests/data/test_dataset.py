@@ -150,6 +150,27 @@ def test_image_scale_and_augment(tiny, kps):
         make(tiny, kps, augment=[True, False])  # one flag per split
 
 
+def test_rgb_dropout_greys_the_colour_and_leaves_every_other_draw(tiny, kps):
+    base = [make(tiny, kps, augment=True)[i] for i in range(3)]
+    none = [make(tiny, kps, augment=True, rgb_dropout=0.0)[i] for i in range(3)]
+    every = [make(tiny, kps, augment=True, rgb_dropout=1.0)[i] for i in range(3)]
+    for b, n, e in zip(base, none, every, strict=True):
+        torch.testing.assert_close(n["rgb"], b["rgb"])  # 0: exactly the augmented frame
+        assert float(b["rgb"].std()) > 0.01
+        assert float(e["rgb"].std()) < 1e-6  # flat grey
+        torch.testing.assert_close(e["points"], b["points"])  # the depth side is untouched
+        torch.testing.assert_close(e["kp_ofst"], b["kp_ofst"])
+    # only augmented (training) splits are greyed
+    torch.testing.assert_close(
+        make(tiny, kps, rgb_dropout=1.0)[0]["rgb"], make(tiny, kps)[0]["rgb"]
+    )
+    half = make(tiny, kps, augment=True, rgb_dropout=0.5)
+    flat = [float(half[i]["rgb"].std()) < 1e-6 for i in range(3) for half.epoch in range(6)]
+    assert 0 < sum(flat) < len(flat)
+    with pytest.raises(So3poseError, match="rgb_dropout"):
+        make(tiny, kps, rgb_dropout=1.5)
+
+
 def test_dataloader_with_workers(tiny, kps):
     ds = make(tiny, kps)
     loader = torch.utils.data.DataLoader(ds, batch_size=2, num_workers=1, collate_fn=collate)

@@ -108,6 +108,8 @@ class PoseDataset(Dataset):
         n_points: points per sample N (12800 full, fewer for small models).
         augment: apply ``augment.degrade`` (colour jitter, blur, depth noise and holes) before
             sampling; one bool for all splits or one per split (e.g. only synthetic ones).
+        rgb_dropout: on augmented splits, the probability that a frame's colour image becomes
+            flat grey (128); drawn from its own generator, so 0 leaves every draw unchanged.
         seed: base seed of the per-item random generators.
         image_scale: resize the RGB image by this factor (K scaled with it); points and labels
             still come from the full-resolution depth (see ``so3pose.data.sampling``).
@@ -140,6 +142,7 @@ class PoseDataset(Dataset):
         with_depth: bool = False,
         drop_plane: bool = False,
         targets: bool = True,
+        rgb_dropout: float = 0.0,
     ) -> None:
         if not obj_ids:
             raise So3poseError("PoseDataset: obj_ids is empty")
@@ -158,6 +161,9 @@ class PoseDataset(Dataset):
         self.with_depth = bool(with_depth)
         self.drop_plane = bool(drop_plane)
         self.targets = bool(targets)
+        if not 0.0 <= rgb_dropout <= 1.0:
+            raise So3poseError(f"rgb_dropout must be a probability in [0, 1], got {rgb_dropout}")
+        self.rgb_dropout = float(rgb_dropout)
         self.augment = self._per_split(augment, "augment")
         self.depth_fill = self._per_split(depth_fill, "depth_fill")
         self.seed = int(seed)
@@ -206,6 +212,9 @@ class PoseDataset(Dataset):
             from so3pose.data.augment import degrade
 
             frame.rgb, frame.depth = degrade(frame.rgb, frame.depth, rng)
+            drop = np.random.default_rng([self.seed, self.epoch, i, 1])  # own stream
+            if self.rgb_dropout > 0 and drop.random() < self.rgb_dropout:
+                frame.rgb = np.full_like(frame.rgb, 128)
         if self.depth_fill[s]:
             from so3pose.data.depth_fill import fill_depth
 

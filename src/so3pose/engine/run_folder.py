@@ -158,7 +158,7 @@ def build_datasets(cfg: TrainConfig, run: RunInfo):
     train_splits_ = [BopSplit(d, s) for d, s in run.splits]
     train_set = PoseDataset(
         train_splits_, run.obj_ids, run.keypoints, n_points, augment=cfg.augment,
-        seed=cfg.seed, **common,
+        seed=cfg.seed, rgb_dropout=cfg.rgb_dropout, **common,
     )  # fmt: skip
     val_set = None
     if cfg.val_split is not None:
