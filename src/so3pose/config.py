@@ -254,6 +254,10 @@ class CropTrainConfig:
     ``RUN/stage2.pt``."""
     eval_stride: int = field(default=2, metadata=cli(metavar="N"))
     """Score every N-th held-out crop at the evaluations."""
+    rgb_dropout: float = field(default=0.0, metadata=cli(metavar="P"))
+    """Probability that a training crop's colours are replaced by flat grey (its own random
+    stream: 0 changes no other draw), so that the crop network reads the rotation from the
+    geometry alone when colour is missing or misleading (meshes without texture)."""
     threads: int = 1
     """torch CPU threads (the budget counts the CPU time of all of them)."""
     seed: int = 0
@@ -285,6 +289,8 @@ class CropTrainConfig:
             raise So3poseError(f"--points {self.n_points}: must be at most --store {self.store}")
         if self.seg_noise < 0:
             raise So3poseError("--seg-noise must be >= 0")
+        if not 0.0 <= self.rgb_dropout <= 1.0:
+            raise So3poseError(f"--rgb-dropout {self.rgb_dropout}: a probability in [0, 1]")
         if self.obj_ids is not None and (not self.obj_ids or min(self.obj_ids) < 1):
             raise So3poseError("--obj-ids must be positive BOP object ids")
 

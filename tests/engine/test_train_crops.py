@@ -87,6 +87,7 @@ def _no_train_split(tmp_path, ds):
         (None, ["--val-split", "nope"], "--val-split nope: no folder"),
         (None, ["--points", "100"], "--points 100: must be at most --store 64"),
         (None, ["--model", "paper"], "--model: an option of stage 1"),
+        (None, ["--rgb-dropout", "1.5"], "--rgb-dropout 1.5: a probability in [0, 1]"),
     ],
 )
 def test_bad_input_is_one_line(tiny_dataset, tmp_path, capsys, make_data, extra, needle):
@@ -132,3 +133,31 @@ def test_stage2_options_need_stage_2(tiny_dataset, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.endswith("--candidate, --store: an option of --stage 2 only")
     assert not (tmp_path / "r").exists()
+
+
+def test_drop_colours_greys_whole_crops_at_the_rate():
+    from so3pose.engine.train_crops import GREY, drop_colours
+
+    rgb = torch.rand(4000, 5, 3)
+    out = drop_colours(rgb, 0.3, torch.Generator().manual_seed(0))
+    dropped = (out == GREY).all(-1).all(-1)  # (B,): whole crops, never single points
+    assert torch.equal(out[~dropped], rgb[~dropped])
+    assert ((out == GREY).all(-1).any(-1) == dropped).all()
+    assert abs(dropped.float().mean().item() - 0.3) < 0.03  # 4000 draws: 4.2 sigma
+    assert torch.equal(drop_colours(rgb, 0.0, torch.Generator()), rgb)
+    assert (drop_colours(rgb, 1.0, torch.Generator()) == GREY).all()
+
+
+def test_rgb_dropout_zero_changes_no_draw(tiny_dataset, tmp_path):
+    """``--rgb-dropout 0`` trains the very weights of the default; 1 trains others."""
+    nets = {}
+    for p in ("0", "1"):
+        run = tmp_path / p
+        assert main(stage2_argv(tiny_dataset, run, "--steps", "2", "--rgb-dropout", p)) == 0
+        nets[p] = torch.load(run / "stage2" / "checkpoint.pt", weights_only=True)
+    default = tmp_path / "default"
+    assert main(stage2_argv(tiny_dataset, default, "--steps", "2")) == 0
+    base = torch.load(default / "stage2" / "checkpoint.pt", weights_only=True)["net"]
+    assert all(torch.equal(base[k], nets["0"]["net"][k]) for k in base)
+    assert any(not torch.equal(base[k], nets["1"]["net"][k]) for k in base)
+    assert "drop_gen" in nets["1"]

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
+from torch import Tensor, nn
 
 from so3pose.config import CropTrainConfig
 from so3pose.data.crop_cache import CropSet, build_crop_cache, cache_name, offset_targets
@@ -54,6 +54,10 @@ STATE_KIND = "so3pose-stage2-training"
 FIELDS = ("candidate", "cpu_min", "steps", "wall_min", "train_loss", "eval_set", "n")
 """The first columns of a curve; one column per object (``obj<id>``, %) and ``mean`` follow."""
 TRAIN_SEED, HELDOUT_SEED = 0, 1
+DROP_STREAM = 7_919
+"""Offset of the ``rgb_dropout`` generator's seed from ``seed``."""
+GREY = 128 / 255
+"""The flat grey of a dropped crop's colours (stage 1 drops to the same 128 of 255)."""
 """Seeds of the crop draws of the training caches and of the held-out cache."""
 
 
@@ -72,6 +76,13 @@ class CropObjects:
     keypoints: dict[int, np.ndarray]
     vertices: dict[int, np.ndarray]
     infos: dict[int, Any]
+
+
+def drop_colours(rgb: Tensor, p: float, g: torch.Generator) -> Tensor:
+    """``rgb (B, N, 3)`` with each crop's colours, with probability ``p``, flat :data:`GREY`;
+    one draw per crop from ``g``."""
+    drop = torch.rand(rgb.shape[0], generator=g) < p
+    return torch.where(drop[:, None, None], torch.full_like(rgb, GREY), rgb)
 
 
 def load_crop_objects(cfg: CropTrainConfig, keypoint_cache: Path | None = None) -> CropObjects:
@@ -244,12 +255,16 @@ class CropTrainer:
         self.net = make_crop_net(cfg.candidate, len(self.objects.ids), cfg.n_keypoints + 1)
         self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
         self.gen = torch.Generator().manual_seed(cfg.seed)
+        self.drop_gen = torch.Generator().manual_seed(cfg.seed + DROP_STREAM)
+        """Draws of ``rgb_dropout`` alone, so that ``rgb_dropout=0`` changes no other draw."""
         self.step, self.cpu_used, self.wall_used = 0, 0.0, 0.0
         self.losses: list[float] = []
         if state is not None:
             _load_weights(self.net, state, self.state_path)
             self.opt.load_state_dict(state["opt"])
             self.gen.set_state(state["gen"])
+            if "drop_gen" in state:  # states written before rgb_dropout lack it
+                self.drop_gen.set_state(state["drop_gen"])
             self.step, self.cpu_used = int(state["step"]), float(state["cpu_used"])
             self.wall_used = float(state["wall_used"])
             print(f"resumed at step {self.step}, {self.cpu_used / 60:.1f} CPU-min", flush=True)
@@ -287,6 +302,8 @@ class CropTrainer:
         c0, w0 = time.process_time(), time.time()
         ix = torch.randint(0, len(self.train_set), (self.cfg.batch_size,), generator=self.gen)
         p, n, rgb, fg, cls, kpt = self.train_set.batch(ix, self.cfg.n_points, self.gen, True)
+        if self.cfg.rgb_dropout > 0:
+            rgb = drop_colours(rgb, self.cfg.rgb_dropout, self.drop_gen)
         err = (self.net(p, n, rgb, cls) - offset_targets(p, kpt)).abs().sum(-1)  # (B, K1, N)
         w = fg[:, None]
         loss = (err * w).sum() / (w.sum() * err.shape[1]).clamp(min=1)
@@ -335,7 +352,8 @@ class CropTrainer:
 
         doc = dict(
             kind=STATE_KIND, candidate=self.cfg.candidate, net=self.net.state_dict(),
-            opt=self.opt.state_dict(), gen=self.gen.get_state(), step=self.step,
+            opt=self.opt.state_dict(), gen=self.gen.get_state(),
+            drop_gen=self.drop_gen.get_state(), step=self.step,
             cpu_used=self.cpu_used, wall_used=self.wall_used, obj_ids=self.objects.ids,
             n_out=len(self.objects.keypoints[self.objects.ids[0]]),
             keypoints={str(o): torch.as_tensor(k) for o, k in self.objects.keypoints.items()},
