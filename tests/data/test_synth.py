@@ -137,9 +137,27 @@ def test_noise_and_upper_rotations(tmp_path):
     assert all(ups)
 
 
+@pytest.mark.parametrize("elevation", [(20.0, 25.0), (75.0, 80.0)])
+def test_camera_elevation_is_drawn_in_its_range(elevation):
+    """The camera's optical axis (row 2 of the table plane's world-to-camera rotation) dips
+    below the horizon by the drawn elevation (it aims at the objects, +-2 cm: +-2 deg)."""
+    cfg = SynthConfig(height=96, width=128, elevation=elevation)
+    meshes = demo_objects()
+    r = Renderer(meshes, 96, 128)
+    dips = []
+    for s in range(10):
+        scene = sample_scene(np.random.default_rng(s), r, sorted(meshes), [], cfg,
+                             scaled_K(96, 128))  # fmt: skip
+        dips.append(np.degrees(np.arcsin(-scene["plane"].R_cam_plane[2, 2])))
+    assert elevation[0] - 2 < min(dips) and max(dips) < elevation[1] + 2, dips
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
+        (["--elevation", "0-40"], "--elevation 0-40: need 0 < A <= B <= 90"),
+        (["--elevation", "50-40"], "--elevation 50-40"),
+        (["--elevation", "20"], "--elevation"),
         (["--obj-ids", "1,42"], "42"),
         (["--size", "12x"], "--size"),
         (["--size", "4x4"], "--size"),

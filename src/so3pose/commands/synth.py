@@ -97,6 +97,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="BOP camera.json (fx, fy, cx, cy at the --size) of the camera to render with "
         "(default: the LineMOD camera scaled to --size)",
     )
+    parser.add_argument(
+        "--elevation",
+        default="20-80",
+        metavar="A-B",
+        help="camera elevation above the table in degrees, drawn uniformly in [A, B] "
+        "(20-45: a camera looking across a desk, the room behind)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -169,6 +176,7 @@ def run(args: argparse.Namespace) -> int:
         camera=camera,
         appearance=args.appearance,
         placement=args.placement,
+        elevation=_pair(args.elevation, "-", "--elevation", "A-B degrees, e.g. 20-45"),
     )
     if not re.fullmatch(r"[A-Za-z0-9_\-]+", args.split):
         raise So3poseError(f"--split {args.split!r}: use letters, digits, '_' or '-'")

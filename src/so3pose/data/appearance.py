@@ -190,7 +190,7 @@ def _room(rng, R_cw, t_cw, cam_pos, feet) -> tuple[list[GroundPlane], list[Mater
     for k in range(1 + int(rng.random() < 0.5)):
         a = rng.uniform(-0.4, 0.4) + (0.0 if k == 0 else rng.choice([-1, 1]) * np.pi / 2)
         u = _rz(a)[:2, :2] @ back  # from the objects towards the wall
-        dist = spread + rng.uniform(0.1, 1.8)
+        dist = spread + rng.uniform(0.1, 5.0)  # past 3.5 m from the camera: no depth (far rooms)
         n_w = np.array([-u[0], -u[1], 0.0])  # the wall's normal, facing the objects
         if (cam_pos[:2] - centre) @ u > dist - 0.3:
             continue  # the camera would stand behind (or in) this wall

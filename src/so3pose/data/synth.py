@@ -81,12 +81,16 @@ class SynthConfig:
     placement: str = "cluster"
     """``cluster`` (objects set apart in a cluster) or ``desk``: touching one another and some
     stacked, with every distractor model in use (``so3pose.data.clutter``)."""
+    elevation: tuple[float, float] = (20.0, 80.0)
+    """Range of the camera's elevation above the table, degrees (drawn uniformly): a
+    hand-held or tripod camera looking across a desk sees it from 20-45 deg, with the room
+    behind."""
 
 
 SENSORS = ("gaussian", "structured-light")
 APPEARANCES = ("basic", "photo")
 PLACEMENTS = ("cluster", "desk")
-_STAMPED_IF_CHANGED = ("occluders", "sensor", "camera", "appearance", "placement")
+_STAMPED_IF_CHANGED = ("occluders", "sensor", "camera", "appearance", "placement", "elevation")
 """Fields added after the first splits were made: stamped only when not at their default, so
 that the splits made before them stay valid."""
 
@@ -264,7 +268,7 @@ def sample_scene(rng: np.random.Generator, renderer: Renderer, gt_ids, distracto
     H, W = cfg.height, cfg.width
     for _ in range(30):  # keep the GT object centres inside the image
         dist = rng.uniform(*cfg.distance)
-        el, az = rng.uniform(np.radians(20), np.radians(80)), rng.uniform(0, 2 * np.pi)
+        el, az = rng.uniform(*np.radians(cfg.elevation)), rng.uniform(0, 2 * np.pi)
         pos = target + dist * np.array(
             [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]
         )
@@ -452,6 +456,9 @@ def synthesize(
     ):
         if value not in allowed:
             raise So3poseError(f"{name} {value!r}: expected one of {', '.join(allowed)}")
+    lo, hi = cfg.elevation
+    if not 0 < lo <= hi <= 90:
+        raise So3poseError(f"--elevation {lo:g}-{hi:g}: need 0 < A <= B <= 90 degrees")
     if cfg.camera is not None and (len(cfg.camera) != 4 or min(cfg.camera[:2]) <= 0):
         raise So3poseError(f"--camera: expected positive fx, fy and cx, cy, got {cfg.camera}")
     all_meshes = dict(meshes)
