@@ -9,7 +9,9 @@ the sheets: these frames carry no ground truth.
 
 ``--scale 0.5`` runs the network on the frames halved (colour by area averaging, depth by the
 mean of the valid pixels of each 2x2 block, intrinsics halved about pixel centres), for runs
-trained on renders at half the camera's resolution.
+trained on renders at half the camera's resolution. ``--colour grey`` also runs every mode with
+the colour image replaced by flat grey (128), as ``train --rgb-dropout`` shows the networks in
+training: the poses from the depth alone.
 
     python benchmarks/experiments/real_frames.py --frames <shared>/ycbv_real_rgbd_nogt \\
         --K 1066.778,1067.487,312.9869,241.3109 --depth-scale 0.1 --scale 0.5 \\
@@ -84,6 +86,7 @@ def main() -> None:
     ap.add_argument("--scale", type=float, default=1.0, choices=(1.0, 0.5))
     ap.add_argument("--run", action="append", required=True, metavar="LABEL=RUN")
     ap.add_argument("--modes", default="network,icp,search")
+    ap.add_argument("--colour", default="rgb", help="rgb, grey or rgb,grey")
     ap.add_argument("--out", required=True, type=Path)
     args = ap.parse_args()
 
@@ -94,6 +97,11 @@ def main() -> None:
     modes = [m for m in args.modes.split(",") if m]
     if bad := [m for m in modes if m not in MODES]:
         sys.exit(f"--modes: unknown {bad} (choose from {', '.join(MODES)})")
+    colours = [c for c in args.colour.split(",") if c]
+    if bad := [c for c in colours if c not in ("rgb", "grey")]:
+        sys.exit(f"--colour: unknown {bad} (rgb, grey)")
+    columns = [(m, c) for c in colours for m in modes]
+    labels = [m if c == "rgb" else f"{m}, grey" for m, c in columns]
     K = parse_K(args.K)
     inputs = []
     for name, c, d in frames(args.frames):
@@ -111,23 +119,25 @@ def main() -> None:
         rows, poses_of = [], {}
         for name, rgb, depth, Kf in inputs:
             row = []
-            for mode in modes:
+            for (mode, colour), column in zip(columns, labels, strict=True):
+                seen = rgb if colour == "rgb" else np.full_like(rgb, 128)
                 t0 = time.perf_counter()
-                poses = est.predict(rgb, depth, Kf, **MODES[mode])
+                poses = est.predict(seen, depth, Kf, **MODES[mode])
                 ms = 1000 * (time.perf_counter() - t0)
                 img = draw_overlay(rgb, Kf, poses, est.model_points, show_scores=False,
                                    dim=0.75, label_scale=0.35)  # fmt: skip
-                save_image(args.out / f"{label}_{name}_{mode}.png", img)
+                tag = mode if colour == "rgb" else f"{mode}_grey"
+                save_image(args.out / f"{label}_{name}_{tag}.png", img)
                 row.append(img)
-                poses_of[f"{name}/{mode}"] = [
+                poses_of[f"{name}/{tag}"] = [
                     {"obj_id": int(o), "R": np.asarray(R).tolist(),
                      "t": np.asarray(t).reshape(3).tolist(), "score": float(s)}
                     for o, R, t, s in poses
                 ]  # fmt: skip
                 ids = sorted(int(p[0]) for p in poses)
-                print(f"{label} {name} {mode}: {len(poses)} poses {ids} ({ms:.0f} ms)", flush=True)
+                print(f"{label} {name} {column}: {len(poses)} poses {ids} ({ms:.0f} ms)")
             rows.append(row)
-        save_image(args.out / f"{label}_sheet.png", sheet(rows, modes, [n for n, *_ in inputs]))
+        save_image(args.out / f"{label}_sheet.png", sheet(rows, labels, [n for n, *_ in inputs]))
         record["runs"][label] = poses_of
     (args.out / "poses.json").write_text(json.dumps(record, indent=1))
     print(f"overlays and contact sheets in {args.out}")
