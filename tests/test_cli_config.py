@@ -62,6 +62,7 @@ RUNTIME = {
     "points": (["--points", "700"], 700),
     "drop_plane": (["--no-drop-plane"], False),
     "stage2": (["--no-stage2"], False),
+    "max_depth": (["--max-depth", "1.5"], 1.5),
 }
 EVALUATE = RUNTIME | {
     "run": (["--run", "r"], "r"),
@@ -103,6 +104,7 @@ TRAIN2 = {
     "lr": (["--lr", "2e-3"], 2e-3),
     "eval_every": (["--eval-every", "2.5"], 2.5),
     "eval_stride": (["--eval-stride", "1"], 1),
+    "rgb_dropout": (["--rgb-dropout", "0.3"], 0.3),
     "threads": (["--threads", "2"], 2),
     "seed": (["--seed", "3"], 3),
 }

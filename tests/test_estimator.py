@@ -99,3 +99,24 @@ def test_errors_are_one_line(tmp_path):
         est.predict(rgb[:, :60], depth, K)
     with pytest.raises(So3poseError, match="all zero"):
         est.predict(rgb, np.zeros_like(depth), K)
+
+
+def test_max_depth_drops_the_far_depth_before_sampling(tmp_path):
+    """The frame's far half (depth > 0.5 m, u > 32) gets no points with ``max_depth=0.5``; with
+    a limit beyond every pixel the batch is the batch without one."""
+    _checkpoint(tmp_path / "c.pt")
+    est = so3pose.Estimator.from_checkpoint(tmp_path / "c.pt", device="cpu")
+    rgb, depth, K = _frame()
+    plain = est.frame_batch(rgb, depth, K, with_depth=True)
+    assert (plain["points"][0, :, 2] > 0.5).float().mean() > 0.3
+    est.max_depth = 0.5
+    near = est.frame_batch(rgb, depth, K, with_depth=True)
+    assert near["points"].shape == plain["points"].shape
+    assert (near["points"][0, :, 2] <= 0.5).all()
+    assert (near["depth"][0] <= 0.5).all()  # stage 2 and the search see the same depth
+    est.max_depth = 10.0
+    far = est.frame_batch(rgb, depth, K)
+    assert torch.equal(far["points"], plain["points"])
+    est.max_depth = -1.0
+    with pytest.raises(So3poseError, match="--max-depth -1.0: must be a positive"):
+        est.frame_batch(rgb, depth, K)

@@ -87,6 +87,7 @@ def main() -> None:
     ap.add_argument("--run", action="append", required=True, metavar="LABEL=RUN")
     ap.add_argument("--modes", default="network,icp,search")
     ap.add_argument("--colour", default="rgb", help="rgb, grey or rgb,grey")
+    ap.add_argument("--max-depth", type=float, default=None, help="as predict --max-depth (m)")
     ap.add_argument("--out", required=True, type=Path)
     args = ap.parse_args()
 
@@ -110,12 +111,14 @@ def main() -> None:
             rgb, depth, Kf = halve(rgb, depth, K)
         inputs.append((name, rgb, depth, Kf))
     args.out.mkdir(parents=True, exist_ok=True)
-    record: dict = {"frames": str(args.frames.name), "scale": args.scale, "runs": {}}
+    record: dict = {"frames": str(args.frames.name), "scale": args.scale,
+                    "max_depth": args.max_depth, "runs": {}}  # fmt: skip
     for spec in args.run:
         label, _, run = spec.partition("=")
         if not run:
             sys.exit(f"--run {spec!r}: expected LABEL=RUN")
         est = Estimator.from_checkpoint(run, device="cpu")
+        est.max_depth = args.max_depth
         rows, poses_of = [], {}
         for name, rgb, depth, Kf in inputs:
             row = []

@@ -324,6 +324,9 @@ class RuntimeOptions:
     stage2: bool = True
     """Run the stage-2 crop network of the checkpoint when it has one (``<run>/stage2.pt`` or
     ``<name>.stage2.pt``; ``so3pose.stage2``)."""
+    max_depth: float | None = field(default=None, metadata=cli(metavar="M"))
+    """Depth beyond this many metres counts as missing (the working volume: a real camera sees
+    the room behind the table, which takes points from the objects); ``None``: all depth."""
 
 
 @dataclass

@@ -98,6 +98,8 @@ class Estimator:
         self.image_scale = float(image_scale)
         self.depth_fill = bool(depth_fill)
         self.drop_plane = bool(drop_plane)
+        self.max_depth: float | None = None
+        """Depth beyond this (metres) counts as missing in :meth:`frame_batch` (None: all)."""
         self.stage2: Any = None
         """A :class:`so3pose.stage2.CropStage` that re-predicts each object's votes, or None."""
         self.seed = seed
@@ -164,6 +166,11 @@ class Estimator:
         from so3pose.data.dataset import collate, depth_entries, make_sample
 
         depth = np.asarray(depth, np.float32)
+        if self.max_depth is not None:
+            from so3pose.data.dataset import beyond_missing, check_max_depth
+
+            limit = check_max_depth(self.max_depth)
+            depth = depth if limit is None else beyond_missing(depth, limit)
         if self.depth_fill:
             from so3pose.data.depth_fill import fill_depth
 

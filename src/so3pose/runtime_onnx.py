@@ -273,6 +273,7 @@ def load_estimator(
     n_points: int | None = None,
     drop_plane: bool | None = None,
     stage2: bool = True,
+    max_depth: float | None = None,
 ):
     """The :class:`so3pose.Estimator` of ``predict`` / ``evaluate`` for ``--backend``.
 
@@ -285,6 +286,7 @@ def load_estimator(
         n_points: points sampled per frame (``--points``; default: the training run's).
         drop_plane: sample off the dominant plane (``--drop-plane``; default: as the run).
         stage2: attach the run's stage-2 crop network when it has one (``--no-stage2``: no).
+        max_depth: depth beyond this (metres) counts as missing (``--max-depth``; None: all).
 
     Raises:
         So3poseError: unknown backend, ``onnx`` with a CUDA device, bad files, ``n_points < 1``.
@@ -307,4 +309,7 @@ def load_estimator(
         est.n_points = int(n_points)
     if drop_plane is not None:
         est.drop_plane = bool(drop_plane)
+    from so3pose.data.dataset import check_max_depth
+
+    est.max_depth = check_max_depth(max_depth)
     return est

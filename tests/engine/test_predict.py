@@ -57,3 +57,23 @@ def test_predict_real_ycb_frames(trained_run, shared_data, tmp_path):
         assert main(argv) == 0
         _check_poses_json(out, set(range(1, 7)))
         assert (tmp_path / f"{i}.png").stat().st_size > 0
+
+
+def test_predict_max_depth(trained_run, tiny_dataset, tmp_path, capsys):
+    """``--max-depth``: a limit beyond the scene poses as without one; 0 is a one-line error."""
+    scene = tiny_dataset / "test" / "000000"
+    cam = bop.load_scene_camera(scene / "scene_camera.json")[0]
+    K = cam.K
+    argv = ["predict", "--run", str(trained_run), "--rgb", str(scene / "rgb" / "000000.png"),
+            "--depth", str(scene / "depth" / "000000.png"),
+            "--K", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}",
+            "--depth-scale", str(cam.depth_scale), "--device", "cpu"]  # fmt: skip
+    assert main([*argv, "--out", str(tmp_path / "a.json")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "b.json"), "--max-depth", "50"]) == 0
+    a, b = (json.loads((tmp_path / f).read_text())["poses"] for f in ("a.json", "b.json"))
+    assert a == b
+    capsys.readouterr()
+    assert main([*argv, "--out", str(tmp_path / "c.json"), "--max-depth", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--max-depth 0.0: must be a positive" in err
+    assert not (tmp_path / "c.json").exists()

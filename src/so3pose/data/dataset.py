@@ -96,6 +96,20 @@ def depth_entries(depth: np.ndarray, K: np.ndarray) -> dict[str, torch.Tensor]:
     }
 
 
+def check_max_depth(max_depth: float | None) -> float | None:
+    """``max_depth`` as a float (None stays None); a one-line error unless positive."""
+    if max_depth is None:
+        return None
+    if not max_depth > 0 or not np.isfinite(max_depth):
+        raise So3poseError(f"--max-depth {max_depth}: must be a positive number of metres")
+    return float(max_depth)
+
+
+def beyond_missing(depth: np.ndarray, max_depth: float) -> np.ndarray:
+    """``depth (H, W)`` metres with the pixels farther than ``max_depth`` set to 0 (missing)."""
+    return np.where(depth > max_depth, 0, depth).astype(depth.dtype, copy=False)
+
+
 class PoseDataset(Dataset):
     """Training samples over one or more BOP splits.
 
@@ -118,6 +132,7 @@ class PoseDataset(Dataset):
         min_points: frames with fewer valid depth pixels are skipped.
         drop_plane: draw the points off each frame's dominant plane (the table; see
             ``so3pose.data.sampling``).
+        max_depth: depth beyond this (metres) counts as missing, before sampling (None: all).
         with_depth: also return the depth image (``depth (H, W)`` metres and ``K_depth``),
             which the model-based pose search needs (``so3pose.pose``, ``search=True``).
         targets: build the labels and offsets from the visible masks. False (evaluating the
@@ -143,6 +158,7 @@ class PoseDataset(Dataset):
         drop_plane: bool = False,
         targets: bool = True,
         rgb_dropout: float = 0.0,
+        max_depth: float | None = None,
     ) -> None:
         if not obj_ids:
             raise So3poseError("PoseDataset: obj_ids is empty")
@@ -164,6 +180,7 @@ class PoseDataset(Dataset):
         if not 0.0 <= rgb_dropout <= 1.0:
             raise So3poseError(f"rgb_dropout must be a probability in [0, 1], got {rgb_dropout}")
         self.rgb_dropout = float(rgb_dropout)
+        self.max_depth = check_max_depth(max_depth)
         self.augment = self._per_split(augment, "augment")
         self.depth_fill = self._per_split(depth_fill, "depth_fill")
         self.seed = int(seed)
@@ -215,6 +232,8 @@ class PoseDataset(Dataset):
             drop = np.random.default_rng([self.seed, self.epoch, i, 1])  # own stream
             if self.rgb_dropout > 0 and drop.random() < self.rgb_dropout:
                 frame.rgb = np.full_like(frame.rgb, 128)
+        if self.max_depth is not None:
+            frame.depth = beyond_missing(frame.depth, self.max_depth)
         if self.depth_fill[s]:
             from so3pose.data.depth_fill import fill_depth
 

@@ -169,7 +169,8 @@ def _build_pass(cfg: EvalConfig, outs: dict[str, "_ModeOutput"], with_depth: boo
     if missing is not None:
         raise So3poseError(f"--oracle needs the visible masks: folder not found: {missing}")
     est = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx, n_points=cfg.points,
-                         drop_plane=cfg.drop_plane, stage2=cfg.stage2)  # fmt: skip
+                         drop_plane=cfg.drop_plane, stage2=cfg.stage2,
+                         max_depth=cfg.max_depth)  # fmt: skip
     data = PoseDataset(
         [split],
         est.obj_ids,
@@ -180,6 +181,7 @@ def _build_pass(cfg: EvalConfig, outs: dict[str, "_ModeOutput"], with_depth: boo
         image_scale=est.image_scale,
         depth_fill=est.depth_fill,
         drop_plane=est.drop_plane,
+        max_depth=est.max_depth,
         with_depth=with_depth or est.stage2 is not None,
         targets=cfg.oracle,
     )

@@ -129,7 +129,8 @@ def predict(cfg: PredictConfig) -> list[tuple[int, np.ndarray, np.ndarray, float
     check_frame(rgb, depth, K, names=(f"--rgb {cfg.rgb}", f"--depth {cfg.depth}"))
 
     estimator = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx, n_points=cfg.points,
-                               drop_plane=cfg.drop_plane, stage2=cfg.stage2)  # fmt: skip
+                               drop_plane=cfg.drop_plane, stage2=cfg.stage2,
+                               max_depth=cfg.max_depth)  # fmt: skip
     poses = estimator.predict(rgb, depth, K, icp=cfg.icp, search=cfg.search)
     write_json_atomic(cfg.out, poses_to_json(poses, K, cfg))
     if cfg.overlay:
