@@ -208,30 +208,6 @@ def _sampling_before(depth, K, n_points, rng, image_scale):
     return pts[sel], normals[pix[sel]], scale_pixel_index(pix[sel], H, W, image_scale)
 
 
-def _object_pixels_before(stage, depth, K, points, labels, c, centre, radius, tree):
-    """Reference of the optimisation: every valid pixel of the ball's box back-projected, the
-    ball by ``norm``, nearest samples found on one thread (``CropStage.object_pixels`` before)."""
-    from so3pose.geometry import project_points
-    from so3pose.geometry.camera import _backproject
-
-    H, W = depth.shape
-    u, v = project_points(np.asarray(centre, np.float64)[None], K)[0]
-    r_px = max(K[0, 0], K[1, 1]) * radius / (float(centre[2]) - radius)
-    u0, u1 = max(int(np.floor(u - r_px)), 0), min(int(np.ceil(u + r_px)) + 1, W)
-    v0, v1 = max(int(np.floor(v - r_px)), 0), min(int(np.ceil(v + r_px)) + 1, H)
-    box = depth[v0:v1, u0:u1]
-    vv, uu = np.nonzero(np.isfinite(box) & (box > 0))
-    pix = ((vv + v0) * W + (uu + u0)).astype(np.int64)
-    pts = _backproject(depth, K, pix)
-    inside = np.linalg.norm(pts - centre, axis=1) <= radius
-    pix, pts = pix[inside], pts[inside]
-    dist, nearest = tree.query(pts, distance_upper_bound=stage.max_link)
-    hit = np.isfinite(dist)
-    own = np.zeros(len(pix), dtype=bool)
-    own[hit] = labels[nearest[hit]] == c
-    return pix[own]
-
-
 def _e2i_einsum(f: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     return torch.einsum("bcdn,bjdn->bcjn", f, t)  # a batch of N tiny matmuls
 
@@ -476,35 +452,6 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         return stage2.refine(s2_batch, s2_out, cls_to_obj, image_scale, kp_model)
 
     times["stage 2"] = timed(run_stage2, repeats)
-    # its object pixels (step 1 of so3pose.stage2) before / after the depth-range prefilter and
-    # the 2-thread nearest-sample queries, on the frame's 5 objects at their true centres
-    from scipy.spatial import cKDTree
-
-    s2_depth = s2_batch["depth"][0].cpu().numpy().astype(np.float64)
-    s2_K = s2_batch["K_depth"][0].cpu().numpy().astype(np.float64)
-    s2_pts = s2_batch["points"][0].cpu().numpy().astype(np.float64)
-    s2_labels = outs["labels"].cpu().numpy()
-    s2_tree = cKDTree(s2_pts)
-    balls = [(c, s2_pts[s2_labels == c].mean(0),
-              stage2.radius_margin * float(np.linalg.norm(kp - kp[-1], axis=1).max()))
-             for c, kp in kp_model.items() if (s2_labels == c).any()]  # fmt: skip
-
-    def pixels_before():
-        return [_object_pixels_before(stage2, s2_depth, s2_K, s2_pts, s2_labels, c, x, r, s2_tree)
-                for c, x, r in balls]  # fmt: skip
-
-    def pixels_after():
-        return [stage2.object_pixels(s2_depth, s2_K, s2_pts, s2_labels, c, x, r, s2_tree)
-                for c, x, r in balls]  # fmt: skip
-
-    for a, b in zip(pixels_before(), pixels_after(), strict=True):
-        assert np.array_equal(a, b)
-    pairs.append(
-        (
-            "stage 2 object pixels (5 objects): box, 1 thread -> depth-range prefilter, 2 threads",
-            *compare(pixels_before, pixels_after, repeats * 3),
-        )
-    )
 
     def end_to_end_stage2(network):
         b = est.frame_batch(rgb, depth, K, with_depth=True)

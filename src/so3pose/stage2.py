@@ -47,8 +47,6 @@ __all__ = ["MIN_CROP_POINTS", "CropStage", "load_crop_stage", "save_crop_stage",
 MIN_CROP_POINTS = 30
 """Fewest object pixels with depth for a crop (fewer: stage 1's offsets are kept)."""
 KIND = "so3pose-crop-stage"
-KD_WORKERS = 2
-"""Threads of the nearest-sample queries of the ball's pixels (as the 2-thread latency budget)."""
 
 
 class CropStage:
@@ -128,21 +126,18 @@ class CropStage:
         if u0 >= u1 or v0 >= v1:
             return np.zeros(0, np.int64)
         box = depth[v0:v1, u0:u1]
-        # a point of the ball has its depth (= z) within the radius of the centre's: the table
-        # and the wall behind drop out before any back-projection
-        vv, uu = np.nonzero((box > 0) & (box >= z - radius) & (box <= z + radius))
+        vv, uu = np.nonzero(np.isfinite(box) & (box > 0))
         pix = ((vv + v0) * W + (uu + u0)).astype(np.int64)
         if len(pix) == 0:
             return pix
         pts = _backproject(depth, K, pix)
-        d = pts - centre
-        inside = np.einsum("ij,ij->i", d, d) <= radius * radius
+        inside = np.linalg.norm(pts - centre, axis=1) <= radius
         pix, pts = pix[inside], pts[inside]
         if len(pix) == 0:
             return pix
         # the labelling rule of pose.dense_labels, on the ball's pixels only
         tree = tree if tree is not None else cKDTree(points)
-        dist, nearest = tree.query(pts, distance_upper_bound=self.max_link, workers=KD_WORKERS)
+        dist, nearest = tree.query(pts, distance_upper_bound=self.max_link)
         hit = np.isfinite(dist)
         own = np.zeros(len(pix), dtype=bool)
         own[hit] = labels[nearest[hit]] == c
