@@ -44,6 +44,13 @@ def crop_candidates() -> tuple[str, ...]:
     return tuple(CANDIDATES)
 
 
+def _require_probability(cfg: Any, name: str) -> None:
+    """Raise :class:`So3poseError` naming field ``name`` unless it lies in [0, 1]."""
+    value = getattr(cfg, name)
+    if not 0.0 <= value <= 1.0:
+        raise So3poseError(f"--{name.replace('_', '-')} {value}: a probability in [0, 1]")
+
+
 def _require_positive_ints(cfg: Any, names: tuple[str, ...]) -> None:
     """Raise :class:`So3poseError` naming the first field of ``names`` that is set (not None)
     but not a positive integer."""
@@ -170,8 +177,7 @@ class TrainConfig:
             raise So3poseError("learning rates must satisfy 0 < lr_min <= lr_max")
         if self.device not in DEVICES:
             raise So3poseError(f"--device {self.device!r}: choose auto, cpu or cuda")
-        if not 0.0 <= self.rgb_dropout <= 1.0:
-            raise So3poseError(f"--rgb-dropout {self.rgb_dropout}: a probability in [0, 1]")
+        _require_probability(self, "rgb_dropout")
         if not self.weight_decay >= 0:
             raise So3poseError("--weight-decay must be >= 0")
         if self.workers < 0:
@@ -289,8 +295,7 @@ class CropTrainConfig:
             raise So3poseError(f"--points {self.n_points}: must be at most --store {self.store}")
         if self.seg_noise < 0:
             raise So3poseError("--seg-noise must be >= 0")
-        if not 0.0 <= self.rgb_dropout <= 1.0:
-            raise So3poseError(f"--rgb-dropout {self.rgb_dropout}: a probability in [0, 1]")
+        _require_probability(self, "rgb_dropout")
         if self.obj_ids is not None and (not self.obj_ids or min(self.obj_ids) < 1):
             raise So3poseError("--obj-ids must be positive BOP object ids")
 

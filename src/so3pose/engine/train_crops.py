@@ -54,11 +54,11 @@ STATE_KIND = "so3pose-stage2-training"
 FIELDS = ("candidate", "cpu_min", "steps", "wall_min", "train_loss", "eval_set", "n")
 """The first columns of a curve; one column per object (``obj<id>``, %) and ``mean`` follow."""
 TRAIN_SEED, HELDOUT_SEED = 0, 1
+"""Seeds of the crop draws of the training caches and of the held-out cache."""
 DROP_STREAM = 7_919
 """Offset of the ``rgb_dropout`` generator's seed from ``seed``."""
 GREY = 128 / 255
 """The flat grey of a dropped crop's colours (stage 1 drops to the same 128 of 255)."""
-"""Seeds of the crop draws of the training caches and of the held-out cache."""
 
 
 @dataclass
