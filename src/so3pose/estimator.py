@@ -163,14 +163,15 @@ class Estimator:
             with_depth: add the depth image and its K (``depth``, ``K_depth``) for the search.
         """
         from so3pose.data.bop_images import Frame
-        from so3pose.data.dataset import collate, depth_entries, make_sample
+        from so3pose.data.dataset import (
+            beyond_missing,
+            check_max_depth,
+            collate,
+            depth_entries,
+            make_sample,
+        )
 
-        depth = np.asarray(depth, np.float32)
-        if self.max_depth is not None:
-            from so3pose.data.dataset import beyond_missing, check_max_depth
-
-            limit = check_max_depth(self.max_depth)
-            depth = depth if limit is None else beyond_missing(depth, limit)
+        depth = beyond_missing(np.asarray(depth, np.float32), check_max_depth(self.max_depth))
         if self.depth_fill:
             from so3pose.data.depth_fill import fill_depth
 

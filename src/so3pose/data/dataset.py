@@ -105,8 +105,11 @@ def check_max_depth(max_depth: float | None) -> float | None:
     return float(max_depth)
 
 
-def beyond_missing(depth: np.ndarray, max_depth: float) -> np.ndarray:
-    """``depth (H, W)`` metres with the pixels farther than ``max_depth`` set to 0 (missing)."""
+def beyond_missing(depth: np.ndarray, max_depth: float | None) -> np.ndarray:
+    """``depth (H, W)`` metres with the pixels farther than ``max_depth`` set to 0 (missing);
+    ``depth`` itself when ``max_depth`` is None."""
+    if max_depth is None:
+        return depth
     return np.where(depth > max_depth, 0, depth).astype(depth.dtype, copy=False)
 
 
@@ -232,8 +235,7 @@ class PoseDataset(Dataset):
             drop = np.random.default_rng([self.seed, self.epoch, i, 1])  # own stream
             if self.rgb_dropout > 0 and drop.random() < self.rgb_dropout:
                 frame.rgb = np.full_like(frame.rgb, 128)
-        if self.max_depth is not None:
-            frame.depth = beyond_missing(frame.depth, self.max_depth)
+        frame.depth = beyond_missing(frame.depth, self.max_depth)
         if self.depth_fill[s]:
             from so3pose.data.depth_fill import fill_depth
 
