@@ -91,7 +91,7 @@ def main() -> None:
     ap.add_argument("--out", required=True, type=Path)
     args = ap.parse_args()
 
-    from so3pose.engine.predict import parse_K, read_depth, read_rgb
+    from so3pose.engine.predict import parse_K, pose_dicts, read_depth, read_rgb
     from so3pose.estimator import Estimator
     from so3pose.viz import draw_overlay, save_image
 
@@ -132,11 +132,7 @@ def main() -> None:
                 tag = mode if colour == "rgb" else f"{mode}_grey"
                 save_image(args.out / f"{label}_{name}_{tag}.png", img)
                 row.append(img)
-                poses_of[f"{name}/{tag}"] = [
-                    {"obj_id": int(o), "R": np.asarray(R).tolist(),
-                     "t": np.asarray(t).reshape(3).tolist(), "score": float(s)}
-                    for o, R, t, s in poses
-                ]  # fmt: skip
+                poses_of[f"{name}/{tag}"] = pose_dicts(poses)
                 ids = sorted(int(p[0]) for p in poses)
                 print(f"{label} {name} {column}: {len(poses)} poses {ids} ({ms:.0f} ms)")
             rows.append(row)

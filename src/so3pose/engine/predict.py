@@ -93,6 +93,19 @@ def read_depth(path: str | Path, depth_scale: float = 1.0) -> np.ndarray:
     return depth.astype(np.float32)
 
 
+def pose_dicts(poses) -> list[dict[str, Any]]:
+    """``(obj_id, R, t, score)`` poses as JSON objects (m, camera frame, x_cam = R x_obj + t)."""
+    return [
+        {
+            "obj_id": int(obj_id),
+            "R": np.asarray(R, dtype=float).tolist(),
+            "t": np.asarray(t, dtype=float).reshape(3).tolist(),
+            "score": float(score),
+        }
+        for obj_id, R, t, score in poses
+    ]
+
+
 def poses_to_json(poses, K: np.ndarray, cfg: PredictConfig) -> dict[str, Any]:
     """JSON document of ``predict``: poses in metres, camera frame, x_cam = R x_obj + t."""
     return {
@@ -105,15 +118,7 @@ def poses_to_json(poses, K: np.ndarray, cfg: PredictConfig) -> dict[str, Any]:
         "run": str(cfg.run),
         "icp": cfg.icp,
         "search": cfg.search,
-        "poses": [
-            {
-                "obj_id": int(obj_id),
-                "R": np.asarray(R, dtype=float).tolist(),
-                "t": np.asarray(t, dtype=float).reshape(3).tolist(),
-                "score": float(score),
-            }
-            for obj_id, R, t, score in poses
-        ],
+        "poses": pose_dicts(poses),
     }
 
 
