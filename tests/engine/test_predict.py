@@ -20,15 +20,21 @@ def _check_poses_json(path, obj_ids):
     return doc
 
 
-def test_predict_rendered_frame(trained_run, tiny_dataset, tmp_path):
-    scene = tiny_dataset / "test" / "000000"
+def _rendered_frame_argv(run, dataset) -> tuple[list[str], np.ndarray]:
+    """``so3pose predict`` arguments (no ``--out``) of the first test frame, and its K."""
+    scene = dataset / "test" / "000000"
     cam = bop.load_scene_camera(scene / "scene_camera.json")[0]
     K = cam.K
-    argv = ["predict", "--run", str(trained_run), "--rgb", str(scene / "rgb" / "000000.png"),
+    argv = ["predict", "--run", str(run), "--rgb", str(scene / "rgb" / "000000.png"),
             "--depth", str(scene / "depth" / "000000.png"),
             "--K", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}",
-            "--depth-scale", str(cam.depth_scale), "--out", str(tmp_path / "p.json"),
-            "--overlay", str(tmp_path / "o.png"), "--device", "cpu"]  # fmt: skip
+            "--depth-scale", str(cam.depth_scale), "--device", "cpu"]  # fmt: skip
+    return argv, K
+
+
+def test_predict_rendered_frame(trained_run, tiny_dataset, tmp_path):
+    argv, K = _rendered_frame_argv(trained_run, tiny_dataset)
+    argv += ["--out", str(tmp_path / "p.json"), "--overlay", str(tmp_path / "o.png")]
     assert main(argv) == 0
     doc = _check_poses_json(tmp_path / "p.json", set(range(1, 7)))
     assert np.allclose(doc["K"], K, rtol=1e-6)
@@ -61,13 +67,7 @@ def test_predict_real_ycb_frames(trained_run, shared_data, tmp_path):
 
 def test_predict_max_depth(trained_run, tiny_dataset, tmp_path, capsys):
     """``--max-depth``: a limit beyond the scene poses as without one; 0 is a one-line error."""
-    scene = tiny_dataset / "test" / "000000"
-    cam = bop.load_scene_camera(scene / "scene_camera.json")[0]
-    K = cam.K
-    argv = ["predict", "--run", str(trained_run), "--rgb", str(scene / "rgb" / "000000.png"),
-            "--depth", str(scene / "depth" / "000000.png"),
-            "--K", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}",
-            "--depth-scale", str(cam.depth_scale), "--device", "cpu"]  # fmt: skip
+    argv, _ = _rendered_frame_argv(trained_run, tiny_dataset)
     assert main([*argv, "--out", str(tmp_path / "a.json")]) == 0
     assert main([*argv, "--out", str(tmp_path / "b.json"), "--max-depth", "50"]) == 0
     a, b = (json.loads((tmp_path / f).read_text())["poses"] for f in ("a.json", "b.json"))
