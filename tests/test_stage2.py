@@ -7,7 +7,13 @@ import torch
 from so3pose.errors import So3poseError
 from so3pose.geometry import backproject_pixels
 from so3pose.geometry.transforms import transform_points
-from so3pose.stage2 import MIN_CROP_POINTS, CropStage, load_crop_stage, save_crop_stage
+from so3pose.stage2 import (
+    MIN_CROP_POINTS,
+    CropStage,
+    load_crop_stage,
+    pixel_stride,
+    save_crop_stage,
+)
 
 K = np.array([[300.0, 0.0, 80.0], [0.0, 300.0, 60.0], [0.0, 0.0, 1.0]])
 H, W = 120, 160
@@ -66,6 +72,35 @@ def test_object_pixels_against_brute_force():
             expected.append(p)
     np.testing.assert_array_equal(got, np.array(expected))
     assert len(got) > 1000 and (np.divmod(got, W)[1] < 80).all()  # the left box only
+
+
+def test_pixel_stride():
+    assert pixel_stride(10_000, None) == 1 and pixel_stride(4096, 4096) == 1
+    assert pixel_stride(4097, 4096) == 2 and pixel_stride(16_384, 4096) == 2
+    assert pixel_stride(16_385, 4096) == 3 and pixel_stride(38_612, 4096) == 4
+
+
+@pytest.mark.parametrize("max_pixels", [600, 1500])
+def test_object_pixels_with_a_pixel_budget_are_the_full_set_on_a_grid(max_pixels):
+    """A budget keeps the object's pixels on every s-th row and column of the ball's box: a
+    subset of the full answer, on one grid of step s, with about 1/s^2 of its pixels."""
+    d, pts, labels = _scene()
+    stage = _stage(_Exact(lambda: None), np.zeros((4, 3)))
+    centre, radius = np.array([-0.12, 0.0, 0.8]), 0.12
+    full = stage.object_pixels(d, K, pts, labels, 1, centre, radius)
+    got = stage.object_pixels(d, K, pts, labels, 1, centre, radius, max_pixels=max_pixels)
+    v, u = np.divmod(got, W)
+    s = int(np.diff(np.unique(v)).min())
+    assert s == int(np.diff(np.unique(u)).min()) and s >= 2
+    assert np.isin(got, full).all()
+    assert len(np.unique(v % s)) == 1 and len(np.unique(u % s)) == 1
+    on_grid = full[
+        (np.divmod(full, W)[0] % s == v[0] % s) & (np.divmod(full, W)[1] % s == u[0] % s)
+    ]
+    np.testing.assert_array_equal(got, on_grid)
+    assert 0.7 < len(got) * s * s / len(full) < 1.3
+    box = stage.object_pixels(d, K, pts, labels, 1, centre, radius, max_pixels=H * W)
+    np.testing.assert_array_equal(box, full)  # a budget above the box: every pixel
 
 
 def test_refine_writes_exact_votes_for_stage_1_keypoints():

@@ -46,7 +46,18 @@ __all__ = ["MIN_CROP_POINTS", "CropStage", "load_crop_stage", "save_crop_stage",
 
 MIN_CROP_POINTS = 30
 """Fewest object pixels with depth for a crop (fewer: stage 1's offsets are kept)."""
+MAX_BALL_PIXELS = 4096
+"""Default of :class:`CropStage`'s ``max_pixels`` (a 240x320 frame's objects have fewer)."""
 KIND = "so3pose-crop-stage"
+
+
+def pixel_stride(n_pixels: int, max_pixels: int | None) -> int:
+    """The smallest stride ``s >= 1`` with ``n_pixels / s^2 <= max_pixels``: every ``s``-th row
+    and column of a box of ``n_pixels`` pixels leaves about ``max_pixels`` or fewer (``None``:
+    1, every pixel)."""
+    if max_pixels is None or n_pixels <= max_pixels:
+        return 1
+    return int(np.ceil(np.sqrt(n_pixels / max_pixels)))
 
 
 class CropStage:
@@ -63,6 +74,9 @@ class CropStage:
         candidate: the network's name (``so3pose.models.crop_nets.CANDIDATES``).
         radius_margin: factor of the object's radius for the ball of its pixels.
         max_link: a pixel further than this (m) from every sampled point is not labelled.
+        max_pixels: pixels of the ball's bounding box looked at per object (every ``s``-th row
+            and column, :func:`pixel_stride`; ``None``: all): bounds the cost of step 1 at any
+            image resolution; the crop's mean and its ``n_points`` draw come from those pixels.
         seed: seed of the crop draws (predictions are deterministic).
     """
 
@@ -75,6 +89,7 @@ class CropStage:
         candidate: str = "vn",
         radius_margin: float = 1.6,
         max_link: float = DENSE_LABEL_DIST,
+        max_pixels: int | None = MAX_BALL_PIXELS,
         seed: int = 0,
     ) -> None:
         self.net = net.eval()
@@ -84,6 +99,7 @@ class CropStage:
         self.candidate = candidate
         self.radius_margin = float(radius_margin)
         self.max_link = float(max_link)
+        self.max_pixels = max_pixels
         self.seed = int(seed)
         self.n_crops = 0
         """Objects re-predicted from a crop so far."""
@@ -106,6 +122,7 @@ class CropStage:
         centre: np.ndarray,
         radius: float,
         tree: cKDTree | None = None,
+        max_pixels: int | None = None,
     ) -> np.ndarray:
         """(M,) flat pixel indices of class ``c``'s object (step 1 of the module docstring).
 
@@ -113,7 +130,9 @@ class CropStage:
             depth: (H, W) metres; K: (3, 3); points: (N, 3) sampled points, camera frame;
             labels: (N,) their classes (0 = background); c: the class; centre: (3,) stage 1's
             centre of the object, camera frame; radius: the ball's radius, metres; tree: a
-            ``cKDTree(points)`` to reuse.
+            ``cKDTree(points)`` to reuse; max_pixels: look at every ``s``-th row and column
+            of the ball's bounding box only, with the smallest ``s`` that leaves at most this
+            many pixels (``None``: every pixel).
         """
         H, W = depth.shape
         z = float(centre[2])
@@ -125,9 +144,10 @@ class CropStage:
         v0, v1 = max(int(np.floor(v - r_px)), 0), min(int(np.ceil(v + r_px)) + 1, H)
         if u0 >= u1 or v0 >= v1:
             return np.zeros(0, np.int64)
-        box = depth[v0:v1, u0:u1]
+        s = pixel_stride((v1 - v0) * (u1 - u0), max_pixels)
+        box = depth[v0:v1:s, u0:u1:s]
         vv, uu = np.nonzero(np.isfinite(box) & (box > 0))
-        pix = ((vv + v0) * W + (uu + u0)).astype(np.int64)
+        pix = ((vv * s + v0) * W + (uu * s + u0)).astype(np.int64)
         if len(pix) == 0:
             return pix
         pts = _backproject(depth, K, pix)
@@ -144,7 +164,7 @@ class CropStage:
         return pix[own]
 
     def _crop(self, depth, K, rgb, image_scale, pix, rng):
-        """Centred crop (n, 3), normals, colours (n, 3) in [0, 1], its points and centre."""
+        """Centred crop (n, 3), its pixels (n,), colours (n, 3) in [0, 1], points and centre."""
         from so3pose.data.sampling import choose_indices, scale_pixel_index
 
         pts = _backproject(depth, K, pix)
@@ -154,7 +174,7 @@ class CropStage:
         H, W = depth.shape
         rgb_idx = scale_pixel_index(sel, H, W, image_scale)
         colours = rgb.reshape(3, -1)[:, rgb_idx].T
-        return pts[pick] - centre, normals_at_pixels(depth, K, sel), colours, pts[pick], centre
+        return pts[pick] - centre, sel, colours, pts[pick], centre
 
     @torch.no_grad()
     def refine(
@@ -182,59 +202,87 @@ class CropStage:
         """
         if "depth" not in batch or "K_depth" not in batch:
             raise So3poseError("stage 2 needs the depth image in the batch (with_depth=True)")
-        from so3pose.voting import mean_shift
-
         out = dict(outputs)
         kp_ofst, ctr_ofst = outputs["kp_ofst"].clone(), outputs["ctr_ofst"].clone()
         labels_all = outputs["seg_logits"].argmax(1).cpu().numpy()
-        device = _net_device(self.net)
         rng = np.random.default_rng(self.seed)
         for b in range(labels_all.shape[0]):
+            points = batch["points"][b].cpu().numpy().astype(np.float64)
+            labels = labels_all[b]
+            classes = [int(c) for c in np.unique(labels)
+                       if c != 0 and cls_to_obj.get(int(c)) in self.obj_ids]  # fmt: skip
+            if not classes:
+                continue
+            idx = [np.flatnonzero(labels == c) for c in classes]
+            centres = _stage1_centres(points, ctr_ofst[b, 0].cpu().numpy(), idx)
             depth = batch["depth"][b].cpu().numpy().astype(np.float64)
             K = batch["K_depth"][b].cpu().numpy().astype(np.float64)
             rgb = batch["rgb"][b].cpu().numpy()
-            points = batch["points"][b].cpu().numpy().astype(np.float64)
-            labels = labels_all[b]
             tree = cKDTree(points)
             crops = []  # (class, object, sampled point indices, crop)
-            for c in np.unique(labels):
-                obj = cls_to_obj.get(int(c))
-                if c == 0 or obj is None or obj not in self.obj_ids:
-                    continue
-                idx = np.flatnonzero(labels == c)
-                votes_c = torch.as_tensor(points[idx] - ctr_ofst[b, 0, idx].cpu().numpy())
-                centre_1, _ = mean_shift(votes_c[None])
-                kp = np.asarray(kp_model[int(c)], np.float64)
+            for c, idx_c, centre in zip(classes, idx, centres, strict=True):
+                kp = np.asarray(kp_model[c], np.float64)
                 radius = self.radius_margin * float(np.linalg.norm(kp - kp[-1], axis=1).max())
-                pix = self.object_pixels(depth, K, points, labels, int(c),
-                                         centre_1[0].numpy(), radius, tree)  # fmt: skip
+                pix = self.object_pixels(depth, K, points, labels, c, centre, radius, tree,
+                                         self.max_pixels)  # fmt: skip
                 if len(pix) < MIN_CROP_POINTS:
                     self.n_skipped += 1
                     continue
                 self.n_crops += 1
-                crops.append((int(c), obj, idx, self._crop(depth, K, rgb, image_scale, pix, rng)))
-            if not crops:
-                continue
-            # one forward pass over the frame's crops (all of n_points points)
-            q, nrm, col = (
-                torch.as_tensor(np.stack([cr[3][i] for cr in crops]), dtype=torch.float32,
-                                device=device)
-                for i in range(3)
-            )  # fmt: skip
-            cls = torch.tensor([self.obj_ids.index(cr[1]) for cr in crops], device=device)
-            offsets = self.net(q, nrm, col, cls).double().cpu().numpy()
-            for (c, obj, idx, (_, _, _, p_cam, _)), off in zip(crops, offsets, strict=True):
-                own_votes = torch.as_tensor(p_cam[None] - off).transpose(0, 1)  # (n, K'+1, 3)
-                R, t = fit_rigid(torch.as_tensor(self.keypoints[obj]), own_votes)  # per point
-                kp1 = torch.as_tensor(np.asarray(kp_model[c], np.float64))
-                votes = (torch.einsum("nij,kj->kni", R, kp1) + t[None]).numpy()  # (K+1, n, 3)
-                _, near = cKDTree(p_cam).query(points[idx])
-                new = points[idx][None] - votes[:, near]  # (K+1, M, 3) offsets of the samples
-                new_t = torch.as_tensor(new, dtype=kp_ofst.dtype, device=kp_ofst.device)
-                kp_ofst[b, :, idx] = new_t[:-1]
-                ctr_ofst[b, 0, idx] = new_t[-1]
+                crops.append((c, cls_to_obj[c], idx_c,
+                              self._crop(depth, K, rgb, image_scale, pix, rng)))  # fmt: skip
+            if crops:
+                self._write_votes(crops, depth, K, points, kp_model, kp_ofst[b], ctr_ofst[b])
         out["kp_ofst"], out["ctr_ofst"] = kp_ofst, ctr_ofst
         return out
+
+    def _write_votes(self, crops, depth, K, points, kp_model, kp_ofst, ctr_ofst) -> None:
+        """Steps 2-3 for one frame's crops: one network pass, one normals call and one batched
+        rigid fit over all of them; writes the offsets of their sampled points in place
+        (``kp_ofst (K, N, 3)``, ``ctr_ofst (1, N, 3)``)."""
+        device = _net_device(self.net)
+        sel = np.concatenate([cr[3][1] for cr in crops])
+        normals = normals_at_pixels(depth, K, sel).reshape(len(crops), self.n_points, 3)
+        q, col = (
+            torch.as_tensor(np.stack([cr[3][i] for cr in crops]), dtype=torch.float32,
+                            device=device)
+            for i in (0, 2)
+        )  # fmt: skip
+        nrm = torch.as_tensor(normals, dtype=torch.float32, device=device)
+        cls = torch.tensor([self.obj_ids.index(cr[1]) for cr in crops], device=device)
+        offsets = self.net(q, nrm, col, cls).double().cpu().numpy()  # (n_crops, K'+1, n, 3)
+        p_cam = np.stack([cr[3][3] for cr in crops])  # (n_crops, n, 3)
+        own_votes = torch.as_tensor(p_cam[:, None] - offsets).transpose(1, 2)  # (., n, K'+1, 3)
+        own_kp = torch.as_tensor(np.stack([self.keypoints[cr[1]] for cr in crops]))[:, None]
+        R, t = fit_rigid(own_kp, own_votes)  # a pose per crop point: (n_crops, n, 3, 3), (., 3)
+        for j, (c, _, idx, _) in enumerate(crops):
+            kp1 = torch.as_tensor(np.asarray(kp_model[c], np.float64))
+            votes = (torch.einsum("nij,kj->kni", R[j], kp1) + t[j][None]).numpy()  # (K+1, n, 3)
+            _, near = cKDTree(p_cam[j]).query(points[idx])
+            new = points[idx][None] - votes[:, near]  # (K+1, M, 3) offsets of the samples
+            new_t = torch.as_tensor(new, dtype=kp_ofst.dtype, device=kp_ofst.device)
+            kp_ofst[:, idx] = new_t[:-1]
+            ctr_ofst[0, idx] = new_t[-1]
+
+
+def _stage1_centres(points: np.ndarray, ctr_ofst: np.ndarray, idx: list[np.ndarray]) -> np.ndarray:
+    """(C, 3) stage 1's centre of each class: the mean-shift mode of its points' centre votes,
+    all classes in one padded call.
+
+    Args:
+        points: (N, 3) sampled points; ctr_ofst: (N, 3) their centre offsets (metres);
+        idx: each class's point indices (non-empty).
+    """
+    from so3pose.voting import mean_shift
+
+    n = max(len(i) for i in idx)
+    votes = torch.zeros(len(idx), n, 3, dtype=torch.float64)
+    mask = torch.zeros(len(idx), n, dtype=torch.bool)
+    for j, i in enumerate(idx):
+        votes[j, : len(i)] = torch.as_tensor(points[i] - ctr_ofst[i])
+        mask[j, : len(i)] = True
+    modes, _ = mean_shift(votes, mask=mask)
+    return modes.numpy()
 
 
 def _net_device(net: Any) -> torch.device:
