@@ -435,7 +435,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
     # Stage 2 (so3pose.stage2): the shipped crop network design (canon) on the frame's depth;
     # untrained weights (the time does not depend on them), the noisy outputs' labels as stage 1's.
     from so3pose.models.crop_nets import make_crop_net
-    from so3pose.stage2 import CropStage
+    from so3pose.stage2 import MAX_BALL_PIXELS, CropStage
 
     crop_net = make_crop_net("canon", len(obj_ids), next(iter(kp_model.values())).shape[0])
     stage2 = CropStage(crop_net.to(DEVICE), obj_ids,
@@ -452,6 +452,20 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         return stage2.refine(s2_batch, s2_out, cls_to_obj, image_scale, kp_model)
 
     times["stage 2"] = timed(run_stage2, repeats)
+
+    def run_stage2_every_pixel():
+        stage2.max_pixels = None
+        try:
+            return stage2.refine(s2_batch, s2_out, cls_to_obj, image_scale, kp_model)
+        finally:
+            stage2.max_pixels = MAX_BALL_PIXELS
+
+    pairs.append(
+        (
+            f"stage 2: every pixel of each object's ball -> at most {MAX_BALL_PIXELS} looked at",
+            *compare(run_stage2_every_pixel, run_stage2, repeats),
+        )
+    )
 
     def end_to_end_stage2(network):
         b = est.frame_batch(rgb, depth, K, with_depth=True)
