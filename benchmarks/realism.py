@@ -2,15 +2,18 @@
 
 Prints, for a folder of real depth images and for each rendered split, the statistics of
 ``so3pose.data.depth_stats``: the share of invalid pixels, the share of invalid pixels within
-3 px of depth edges, and the sensor noise on the table (median RMS of local plane fits) in
-depth bands from 0.6 to 1.2 m, with the relative difference of each render to the real frames.
+3 px of depth edges, the sensor noise on the table (median RMS of local plane fits) in depth
+bands from 0.6 to 1.2 m, and the invalid share away from edges on the darkest and on the
+brightest quarter of the pixels, with the relative difference of each render to the real
+frames.
 
     python benchmarks/realism.py --real ../shared/data/ycbv_real_rgbd_nogt \\
         --real-K 1066.778,1067.487,312.9869,241.3109 --real-depth-factor 10000 \\
         --rendered <data>:test [<data2>:test ...]
 
 Real frames: every ``*depth*.png`` in ``--real`` (uint16, ``--real-depth-factor`` units per
-metre) or a BOP split given as ``DATASET:SPLIT``. Rendered: BOP splits ``DATASET:SPLIT``.
+metre; the colour image of the same name with ``color`` for ``depth``, when there is one) or a
+BOP split given as ``DATASET:SPLIT``. Rendered: BOP splits ``DATASET:SPLIT``.
 """
 
 import argparse
@@ -24,8 +27,8 @@ from so3pose.data.depth_stats import DEPTH_BANDS, DepthStats, depth_stats
 from so3pose.errors import So3poseError
 
 
-def bop_frames(spec: str, max_frames: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(depth metres, K) of the first ``max_frames`` images of a ``DATASET:SPLIT``."""
+def bop_frames(spec: str, max_frames: int) -> list[tuple]:
+    """(depth metres, K, rgb) of the first ``max_frames`` images of a ``DATASET:SPLIT``."""
     from so3pose.data.bop_images import BopSplit
 
     dataset, _, split = spec.rpartition(":")
@@ -34,10 +37,10 @@ def bop_frames(spec: str, max_frames: int) -> list[tuple[np.ndarray, np.ndarray]
     if not (Path(dataset) / split).is_dir():
         raise So3poseError(f"{spec}: split folder {Path(dataset) / split} not found")
     s = BopSplit(Path(dataset), split)
-    return [(s[i].depth, s[i].K) for i in range(min(len(s), max_frames))]
+    return [(s[i].depth, s[i].K, s[i].rgb) for i in range(min(len(s), max_frames))]
 
 
-def folder_frames(folder: str, K_text: str, factor: float) -> list[tuple[np.ndarray, np.ndarray]]:
+def folder_frames(folder: str, K_text: str, factor: float) -> list[tuple]:
     try:
         fx, fy, cx, cy = (float(v) for v in K_text.split(","))
     except ValueError:
@@ -51,7 +54,9 @@ def folder_frames(folder: str, K_text: str, factor: float) -> list[tuple[np.ndar
         d = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
         if d is None or d.ndim != 2:
             raise So3poseError(f"{f}: not a single-channel depth image")
-        frames.append((d.astype(np.float64) / factor, K))
+        colour = f.with_name(f.name.replace("depth", "color"))
+        rgb = cv2.imread(str(colour), cv2.IMREAD_COLOR) if colour.is_file() else None
+        frames.append((d.astype(np.float64) / factor, K, None if rgb is None else rgb[..., ::-1]))
     return frames
 
 
@@ -71,6 +76,9 @@ def row(name: str, s: DepthStats, ref: DepthStats | None) -> str:
     for band in DEPTH_BANDS:
         noise = s.plane_noise[band]
         cells.append(f"{1000 * noise:5.2f}{rel(noise, ref and ref.plane_noise[band])}")
+    for name_ in ("invalid_dark", "invalid_bright"):
+        v = getattr(s, name_)
+        cells.append(f"{100 * v:6.1f}{rel(v, ref and getattr(ref, name_))}")
     return f"| {name} | " + " | ".join(cells) + " |"
 
 
@@ -98,8 +106,11 @@ def main() -> None:
             real = bop_frames(args.real, args.max_frames)
         ref = depth_stats(real)
         bands = " | ".join(f"plane noise {lo:g}-{hi:g} m (mm)" for lo, hi in DEPTH_BANDS)
-        print(f"| frames | invalid (%) | invalid within 3 px of edges (%) | {bands} |")
-        print("|---|" + "---:|" * (2 + len(DEPTH_BANDS)))
+        print(
+            f"| frames | invalid (%) | invalid within 3 px of edges (%) | {bands} "
+            "| invalid away from edges, darkest quarter (%) | brightest quarter (%) |"
+        )
+        print("|---|" + "---:|" * (4 + len(DEPTH_BANDS)))
         print(row(f"real: {Path(args.real).name} ({len(real)})", ref, None))
         for spec in args.rendered:
             frames = bop_frames(spec, args.max_frames)

@@ -125,3 +125,60 @@ def test_depth_stats_on_known_images():
     z, rms = depth_stats.plane_patch_noise(flat, K, rng)
     assert len(z) == (H // 8) * (W // 8)
     assert abs(np.median(rms) - 0.002 * np.sqrt(61 / 64)) < 2e-4
+
+
+def _clean(**kw):
+    """A sensor model with every loss and the noise off but those given."""
+    base = dict(projector_x=0, depth_camera_x=0, edge_dropout=0, grazing_deg=90, noise_scale=0,
+                quantum=0, dropout_area=(0, 0), dark_dropout=0.0)  # fmt: skip
+    return sensor.SensorModel(**{**base, **kw})
+
+
+def test_dark_surfaces_lose_depth_in_blobs_at_the_set_rate():
+    """A wall half black, half white: only the black half loses depth, about dark_dropout of
+    it, in blobs (a lost pixel's neighbours are mostly lost too)."""
+    d = np.full((H, W), 1.0)
+    lum = np.ones((H, W))
+    lum[:, : W // 2] = 0.0
+    lum[:, W // 2 - 10 : W // 2] = 0.15  # a strip at half the dark level: half the rate
+    model = _clean(dark_dropout=0.6, dark_level=0.3)
+    out = sensor.structured_light_depth(d, K, np.random.default_rng(0), model, luminance=lum)
+    lost = out == 0
+    assert not lost[:, W // 2 :].any()
+    black = lost[:, : W // 2 - 10]
+    assert 0.5 < black.mean() < 0.7
+    assert 0.15 < lost[:, W // 2 - 10 : W // 2].mean() < 0.45
+    assert (black[:, 1:] == black[:, :-1]).mean() > 0.9  # blobs, not salt and pepper
+    # without the luminance (or with dark_dropout 0) nothing is lost and the draws are the same
+    ref = sensor.structured_light_depth(_box_scene(), K, np.random.default_rng(3))
+    no_dark = sensor.SensorModel(dark_dropout=0.0)
+    same = sensor.structured_light_depth(
+        _box_scene(), K, np.random.default_rng(3), no_dark, luminance=lum
+    )
+    np.testing.assert_array_equal(ref, same)
+    with pytest.raises(So3poseError, match="luminance"):
+        sensor.structured_light_depth(d, K, np.random.default_rng(0), model, luminance=lum[:10])
+    with pytest.raises(So3poseError, match="dark_dropout"):
+        _clean(dark_dropout=1.5).check()
+
+
+def test_uniform_field_has_uniform_marginals():
+    f = sensor._uniform_field((H, W), 8.0, np.random.default_rng(0))
+    np.testing.assert_allclose(np.quantile(f, [0.1, 0.5, 0.9]), [0.1, 0.5, 0.9], atol=1e-3)
+    assert f.min() >= 0 and f.max() < 1
+
+
+def test_depth_stats_dark_and_bright_quarters():
+    """Invalid pixels exactly on the darkest quarter: dark share 1, bright share 0; no colour:
+    NaN."""
+    d = np.full((H, W), 1.0)
+    rgb = np.full((H, W, 3), 200, np.uint8)
+    rgb[:, : W // 4] = 10  # the darkest quarter
+    rgb[:, W // 4 : W // 2] = 100
+    holes = d.copy()
+    holes[:, : W // 4] = 0.0
+    s = depth_stats.depth_stats([(holes, K, rgb)])
+    assert s.invalid_dark == 1.0 and s.invalid_bright == 0.0
+    assert np.isnan(depth_stats.depth_stats([(holes, K)]).invalid_dark)
+    dark, bright = depth_stats.dark_bright_masks(rgb)
+    assert dark[:, : W // 4].all() and not dark[:, W // 4 :].any() and bright[:, W // 2 :].all()

@@ -12,8 +12,12 @@ prints them side by side):
   least-squares plane fitted to each ``patch`` x ``patch`` block of valid inlier pixels, median
   per depth band. Local fits remove the table's large-scale shape and lens distortion; what
   remains is the sensor's axial noise and quantisation.
+- **invalid on dark / bright surfaces** (frames with a colour image): share of invalid pixels
+  away from depth edges (outside the ``radius`` band) among the darkest and among the brightest
+  quarter of each frame's pixels by luminance. Structured light loses its pattern on dark,
+  IR-absorbing surfaces: on real frames the first is several times the second.
 
-Depth is (H, W) metres with 0 = missing; K (3, 3) pinhole.
+Depth is (H, W) metres with 0 = missing; K (3, 3) pinhole; colour (H, W, 3) uint8 RGB.
 """
 
 from dataclasses import dataclass
@@ -25,7 +29,15 @@ from scipy import ndimage
 from so3pose.geometry import backproject_pixels
 from so3pose.geometry.plane import fit_dominant_plane
 
-__all__ = ["DepthStats", "depth_edges", "depth_stats", "edge_band", "plane_patch_noise"]
+__all__ = [
+    "DepthStats",
+    "dark_bright_masks",
+    "depth_edges",
+    "depth_stats",
+    "edge_band",
+    "luminance",
+    "plane_patch_noise",
+]
 
 EDGE_JUMP = 0.03
 """A depth edge: a 4-neighbour more than this share of the depth away (3 cm at 1 m)."""
@@ -42,6 +54,11 @@ class DepthStats:
     plane_noise: dict[tuple[float, float], float]
     """Depth band (m) -> median patch residual RMS (m); NaN where no patch fell in the band."""
     n_patches: dict[tuple[float, float], int]
+    invalid_dark: float = float("nan")
+    """Invalid share away from edges in each frame's darkest luminance quarter (NaN: no
+    colour)."""
+    invalid_bright: float = float("nan")
+    """The same in the brightest quarter."""
 
 
 def depth_edges(depth: np.ndarray, jump: float = EDGE_JUMP) -> np.ndarray:
@@ -119,14 +136,30 @@ def plane_patch_noise(
     return blocks[:, :, 2].mean(axis=1), smallest / np.sqrt(patch * patch)
 
 
-def depth_stats(
-    frames: list[tuple[np.ndarray, np.ndarray]], seed: int = 0, radius: int = 3
-) -> DepthStats:
-    """Statistics pooled over ``frames``: a list of ``(depth (H, W) metres, K (3, 3))``."""
+def luminance(rgb: np.ndarray) -> np.ndarray:
+    """(H, W) float luminance in [0, 1] (Rec. 601 weights) of an (H, W, 3) uint8 RGB image."""
+    return np.asarray(rgb, np.float64) @ np.array([0.299, 0.587, 0.114]) / 255.0
+
+
+def dark_bright_masks(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) bool masks of the darkest and the brightest quarter of the pixels by luminance
+    (ties at the quartile go in)."""
+    lum = luminance(rgb)
+    lo, hi = np.quantile(lum, [0.25, 0.75])
+    return lum <= lo, lum >= hi
+
+
+def depth_stats(frames: list[tuple], seed: int = 0, radius: int = 3) -> DepthStats:
+    """Statistics pooled over ``frames``: a list of ``(depth (H, W) metres, K (3, 3))`` or
+    ``(depth, K, rgb (H, W, 3) uint8)``; the dark / bright shares need a colour image in every
+    frame (else NaN)."""
     rng = np.random.default_rng(seed)
     n_pix = n_invalid = n_band = n_band_invalid = 0
+    dark, bright = [0, 0], [0, 0]  # [invalid, all] away from edges
+    with_rgb = bool(frames) and all(len(f) > 2 and f[2] is not None for f in frames)
     zs, rms = [], []
-    for depth, K in frames:
+    for frame in frames:
+        depth, K = frame[0], frame[1]
         d = np.asarray(depth, np.float64)
         invalid = ~(d > 0)
         band = edge_band(d, radius)
@@ -134,6 +167,11 @@ def depth_stats(
         n_invalid += int(invalid.sum())
         n_band += int(band.sum())
         n_band_invalid += int((band & invalid).sum())
+        if with_rgb:
+            for acc, mask in zip((dark, bright), dark_bright_masks(frame[2]), strict=True):
+                sel = mask & ~band
+                acc[0] += int((sel & invalid).sum())
+                acc[1] += int(sel.sum())
         z, r = plane_patch_noise(d, K, rng)
         zs.append(z)
         rms.append(r)
@@ -143,9 +181,12 @@ def depth_stats(
         sel = (z_all >= lo) & (z_all < hi)
         count[(lo, hi)] = int(sel.sum())
         noise[(lo, hi)] = float(np.median(r_all[sel])) if sel.any() else float("nan")
+    nan = float("nan")
     return DepthStats(
         invalid_fraction=n_invalid / max(n_pix, 1),
         invalid_near_edges=n_band_invalid / max(n_band, 1),
         plane_noise=noise,
         n_patches=count,
+        invalid_dark=dark[0] / dark[1] if with_rgb and dark[1] else nan,
+        invalid_bright=bright[0] / bright[1] if with_rgb and bright[1] else nan,
     )

@@ -18,7 +18,11 @@ characteristic losses and noise, in image space (so it applies to any renderer's
    correlation length ``noise_corr_px`` pixels with the per-pixel std of Nguyen et al. (2012),
    ``sigma(z) = 0.0012 + 0.0019 (z - 0.4)^2`` m, times ``noise_scale``.
 5. **Quantisation** to ``quantum`` metres, as the sensor's driver stores depth (1 mm).
-6. **Dark and shiny surfaces, range.** Smooth blobs covering a random share of the image
+6. **Dark surfaces.** Given the colour image's luminance, a pixel darker than ``dark_level``
+   loses its depth with a probability rising linearly to ``dark_dropout`` at black, in smooth
+   blobs (a pattern the IR camera cannot see on an absorbing surface is lost over patches, not
+   single pixels).
+7. **Shiny surfaces, range.** Smooth blobs covering a random share of the image
    (``dropout_area``) and everything beyond ``max_range`` return nothing.
 
 The defaults are fitted so that renders match the statistics of real Xtion frames of YCB-V
@@ -62,11 +66,16 @@ class SensorModel:
     """Correlation length (Gaussian sigma, px) of the axial noise field; 0: white noise."""
     quantum: float = 0.001
     """Depth quantisation step, m (0: none)."""
-    dropout_area: tuple[float, float] = (0.0, 0.12)
+    dropout_area: tuple[float, float] = (0.0, 0.05)
     """Share of the image lost in smooth blobs (dark, shiny or IR-absorbing surfaces), drawn
     uniformly in this range per image."""
     dropout_blob_px: float = 8.0
-    """Size (Gaussian sigma of the field, px) of those blobs."""
+    """Size (Gaussian sigma of the field, px) of those blobs and of the dark-surface ones."""
+    dark_level: float = 0.3
+    """Luminance (0-1) below which dark surfaces start to lose depth."""
+    dark_dropout: float = 0.6
+    """Probability of losing a black pixel's depth (linear in the luminance up to
+    ``dark_level``); 0: colour does not matter."""
     max_range: float = 3.5
     """Surfaces farther than this (m) return nothing."""
 
@@ -80,6 +89,8 @@ class SensorModel:
         lo, hi = self.dropout_area
         if not 0 <= lo <= hi < 1 or self.dropout_blob_px <= 0 or self.max_range <= 0:
             raise So3poseError("dropout_area must satisfy 0 <= lo <= hi < 1; blob size, range > 0")
+        if not 0 <= self.dark_dropout <= 1 or not 0 < self.dark_level <= 1:
+            raise So3poseError("dark_dropout must be in [0, 1] and dark_level in (0, 1]")
 
 
 def projector_shadow(depth: np.ndarray, K: np.ndarray, baseline: float) -> np.ndarray:
@@ -137,11 +148,21 @@ def _correlated_noise(shape: tuple[int, int], corr_px: float, rng: np.random.Gen
     return field * np.float32(np.sqrt(4.0 * np.pi) * corr_px)
 
 
+def _uniform_field(shape: tuple[int, int], corr_px: float, rng: np.random.Generator) -> np.ndarray:
+    """A smooth random field with uniform marginals on [0, 1): thresholding it at p keeps
+    a share p of any region, in blobs of about ``corr_px`` pixels."""
+    field = _correlated_noise(shape, corr_px, rng).ravel()
+    ranks = np.empty(field.size)
+    ranks[np.argsort(field, kind="stable")] = np.arange(field.size)
+    return (ranks / field.size).reshape(shape)
+
+
 def structured_light_depth(
     depth: np.ndarray,
     K: np.ndarray,
     rng: np.random.Generator,
     model: SensorModel = SensorModel(),
+    luminance: np.ndarray | None = None,
 ) -> np.ndarray:
     """The depth a structured-light sensor would return for the clean ``depth``.
 
@@ -150,6 +171,8 @@ def structured_light_depth(
         K: (3, 3) intrinsics of the depth image.
         rng: random generator (dropouts and noise).
         model: the sensor's parameters.
+        luminance: (H, W) luminance in [0, 1] of the registered colour image, for the losses on
+            dark surfaces (step 6; None: none, and the same draws as before that step existed).
 
     Returns:
         (H, W) float32 metres, 0 where the sensor returns nothing (see the module docstring).
@@ -172,6 +195,12 @@ def structured_light_depth(
         cos = np.abs((n * ray).sum(-1))
         has_normal = np.linalg.norm(n, axis=-1) > 0.5
         lost |= has_normal & (cos < np.cos(np.radians(model.grazing_deg)))
+    if luminance is not None and model.dark_dropout > 0:
+        lum = np.asarray(luminance, np.float64)
+        if lum.shape != d.shape:
+            raise So3poseError(f"luminance: expected {d.shape}, got {lum.shape}")
+        p_dark = model.dark_dropout * np.clip(1.0 - lum / model.dark_level, 0.0, 1.0)
+        lost |= _uniform_field(d.shape, model.dropout_blob_px, rng) < p_dark
     area = rng.uniform(*model.dropout_area)
     if area > 0:
         field = _correlated_noise(d.shape, model.dropout_blob_px, rng)

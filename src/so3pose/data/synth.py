@@ -351,18 +351,20 @@ def render_image(
     rgb, depth = out.rgb, out.depth
     if look is not None:
         from so3pose.data.appearance import develop, shade
+        from so3pose.data.depth_stats import luminance
         from so3pose.data.sensor import structured_light_depth
 
         rgb = develop(shade(out, K, renderer, poses, look), look.camera)
         if noise and sensor == "structured-light":
-            depth = structured_light_depth(depth, K, rng)
+            depth = structured_light_depth(depth, K, rng, luminance=luminance(rgb))
         elif noise:
             depth = augment.add_depth_noise(depth, rng)
     elif noise and sensor == "structured-light":
+        from so3pose.data.depth_stats import luminance
         from so3pose.data.sensor import structured_light_depth
 
         rgb = augment.blur(augment.color_jitter(rgb, rng), rng)
-        depth = structured_light_depth(depth, K, rng)
+        depth = structured_light_depth(depth, K, rng, luminance=luminance(rgb))
     elif noise:
         rgb, depth = augment.degrade(rgb, depth, rng)
     infos = []
