@@ -120,3 +120,23 @@ def test_max_depth_drops_the_far_depth_before_sampling(tmp_path):
     est.max_depth = -1.0
     with pytest.raises(So3poseError, match="--max-depth -1.0: must be a positive"):
         est.frame_batch(rgb, depth, K)
+
+
+def test_frame_batch_carries_the_plane_it_sampled_off(tmp_path):
+    """With depth and sampling off the plane, the batch names the plane's pixels (the tilted
+    plane, not the bump), which no sampled point covers; without drop_plane it names none."""
+    _checkpoint(tmp_path / "c.pt")
+    est = so3pose.Estimator.from_checkpoint(tmp_path / "c.pt", device="cpu")
+    rgb, depth, K = _frame()
+    depth[12:36, 20:44] = 0.42  # a box 6-10 cm in front of the plane
+    est.drop_plane = True
+    b = est.frame_batch(rgb, depth, K, with_depth=True)
+    mask = b["plane_mask"][0].numpy()
+    assert mask.shape == depth.shape and 0.5 < mask.mean() < 0.99
+    assert not mask[12:36, 20:44].any() and mask[:10].all()
+    W = depth.shape[1]
+    v, u = np.divmod(b["pix_idx"][0].numpy(), W)  # image_scale 1: the full-resolution pixels
+    assert not mask[v, u].any()
+    assert "plane_mask" not in est.frame_batch(rgb, depth, K)
+    est.drop_plane = False
+    assert not est.frame_batch(rgb, depth, K, with_depth=True)["plane_mask"].any()

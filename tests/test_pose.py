@@ -328,6 +328,14 @@ def test_dense_labels_match_brute_force():
     assert far.sum() > 50 and (~far).sum() > 50  # both cases are exercised
     want = np.where(far, 0, labels[d.argmin(1)])
     np.testing.assert_array_equal(lab, want)
+    # background pixels (the plane the sampling left out) are 0 whatever is near them
+    background = np.zeros(depth.shape, bool)
+    background[:, : depth.shape[1] // 2] = True
+    _, lab_bg = dense_labels(pts, labels, depth, K, background=background)
+    pix = np.flatnonzero(depth > 0)
+    on_bg = background.reshape(-1)[pix]
+    assert (want[on_bg] > 0).sum() > 20  # labelled without the mask
+    np.testing.assert_array_equal(lab_bg, np.where(on_bg, 0, want))
 
 
 def test_search_fixes_wrong_rotations_that_icp_keeps():

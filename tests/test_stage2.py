@@ -74,6 +74,24 @@ def test_object_pixels_against_brute_force():
     assert len(got) > 1000 and (np.divmod(got, W)[1] < 80).all()  # the left box only
 
 
+def test_object_pixels_leave_out_the_plane_the_sampling_dropped():
+    """Sampled points only on a box standing on a table (sampling off the plane): without the
+    plane's mask the table around the box takes the box's label; with it, none of it does."""
+    d = np.full((H, W), 1.0)  # the table, seen from above
+    d[40:80, 30:70] = 0.98  # a 2 cm high box on it (the foot of any object)
+    box = np.zeros((H, W), bool)
+    box[40:80, 30:70] = True
+    rng = np.random.default_rng(0)
+    pix = rng.choice(np.flatnonzero(box), 300, replace=False)
+    pts, labels = backproject_pixels(d, K, pix), np.ones(300, np.int64)
+    stage = _stage(_Exact(lambda: None), np.zeros((4, 3)))
+    centre, radius = pts.mean(0), 0.15
+    with_table = stage.object_pixels(d, K, pts, labels, 1, centre, radius)
+    assert (~box.reshape(-1)[with_table]).sum() > 100  # the table ring is taken as the box
+    got = stage.object_pixels(d, K, pts, labels, 1, centre, radius, background=~box)
+    assert box.reshape(-1)[got].all() and len(got) > 0.9 * box.sum()
+
+
 def test_pixel_stride():
     assert pixel_stride(10_000, None) == 1 and pixel_stride(4096, 4096) == 1
     assert pixel_stride(4097, 4096) == 2 and pixel_stride(16_384, 4096) == 2

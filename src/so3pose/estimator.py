@@ -160,7 +160,8 @@ class Estimator:
 
         Args:
             rgb: (H, W, 3) uint8; depth: (H, W) metres (0 = missing); K: (3, 3).
-            with_depth: add the depth image and its K (``depth``, ``K_depth``) for the search.
+            with_depth: add the depth image and its K (``depth``, ``K_depth``) and the pixels
+                of the plane the sampling left out (``plane_mask``) for stage 2 and the search.
         """
         from so3pose.data.bop_images import Frame
         from so3pose.data.dataset import (
@@ -179,7 +180,8 @@ class Estimator:
         frame = Frame(0, 0, np.asarray(rgb, np.uint8), depth, np.asarray(K, np.float64), [])
         rng = np.random.default_rng(self.seed)
         sample = make_sample(frame, self.obj_ids, self.keypoints_dict, self.n_points, rng,
-                             self.image_scale, drop_plane=self.drop_plane)  # fmt: skip
+                             self.image_scale, drop_plane=self.drop_plane,
+                             with_plane_mask=with_depth)  # fmt: skip
         if with_depth:
             sample.update(depth_entries(depth, np.asarray(K, np.float64)))
         batch = collate([sample])

@@ -79,6 +79,7 @@ def dense_labels(
     depth: np.ndarray,
     K: np.ndarray,
     max_dist: float = DENSE_LABEL_DIST,
+    background: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Labels of every valid depth pixel from the nearest labelled sampled point.
 
@@ -86,6 +87,8 @@ def dense_labels(
         points: (N, 3) sampled points, camera frame, metres; labels: (N,) their classes.
         depth: (H, W) depth, metres (0 = missing); K: (3, 3) its intrinsics.
         max_dist: farthest sampled point a pixel takes its label from, metres.
+        background: (H, W) bool pixels labelled 0 whatever is near them (the plane the
+            sampling left out: no sampled point there to take a label from), or None.
 
     Returns:
         ``(dense_points (M, 3), dense_labels (M,))``: the back-projected valid pixels and the
@@ -102,6 +105,8 @@ def dense_labels(
     if ok_pts.any() and len(dense):
         d, j = cKDTree(points[ok_pts]).query(dense, k=1, distance_upper_bound=max_dist)
         hit = np.isfinite(d)
+        if background is not None:
+            hit &= ~np.asarray(background, bool).reshape(-1)[pix]
         lab[hit] = labels[ok_pts][j[hit]]
     return dense, lab
 
@@ -417,20 +422,24 @@ def pose_scores(groups: ClassPoints, n_inliers: Tensor, seg_probs: Any, n: int) 
     return mean_prob * n_inliers.to(torch.float64) / n_pts
 
 
-def label_depth(points: Tensor, labels: Tensor, depth: Any, K_depth: Any) -> LabelledDepth:
+def label_depth(
+    points: Tensor, labels: Tensor, depth: Any, K_depth: Any, plane_mask: Any = None
+) -> LabelledDepth:
     """Step 5's observations: the depth pixels, labelled from the sampled points.
 
     The labels are those of :func:`dense_labels` (nearest sampled point within
-    ``DENSE_LABEL_DIST``).
+    ``DENSE_LABEL_DIST``; the pixels of ``plane_mask`` background).
 
     Args:
         points: (N, 3) sampled points, camera frame, metres; labels: (N,) their classes.
         depth: (H, W) depth, metres (0 = missing); K_depth: (3, 3) its intrinsics.
+        plane_mask: (H, W) bool, the plane's pixels the sampling left out, or None.
     """
     dmap = np.asarray(_as_tensor(depth, "depth").detach().cpu().double().numpy())
     Kd = np.asarray(_as_tensor(K_depth, "K_depth").detach().cpu().double().numpy())
+    bg = None if plane_mask is None else np.asarray(_as_tensor(plane_mask, "plane_mask").cpu())
     dense, lab = dense_labels(
-        points.detach().cpu().double().numpy(), labels.cpu().numpy(), dmap, Kd
+        points.detach().cpu().double().numpy(), labels.cpu().numpy(), dmap, Kd, background=bg
     )
     return LabelledDepth(dense, lab, dmap, Kd)
 
@@ -476,6 +485,7 @@ def poses_from_outputs(
     depth: Any = None,
     K_depth: Any = None,
     scene_consistency: bool = True,
+    plane_mask: Any = None,
 ) -> list[PoseHypothesis]:
     """Object poses of one frame from per-point labels and offsets.
 
@@ -507,6 +517,8 @@ def poses_from_outputs(
             runs on the labelled depth pixels and scores free space; without, on the points.
         scene_consistency: with the search on a depth image, step 6 (release the pixels
             other objects' poses explain, search again); False: step 5 alone.
+        plane_mask: (H, W) bool pixels of ``depth`` on the plane the sampling left out
+            (background for the search's labels), or None.
 
     Returns:
         One :class:`PoseHypothesis` per posed class, in increasing class order. The voting runs
@@ -534,7 +546,7 @@ def poses_from_outputs(
                   if o in model_points}  # fmt: skip
     labelled = None
     if search and depth is not None and K_depth is not None:
-        labelled = label_depth(pts, inp.labels, depth, K_depth)
+        labelled = label_depth(pts, inp.labels, depth, K_depth, plane_mask)
     for i, model in models.items():
         poses[i] = refine_pose(model, observed_points(pts, groups, i, labelled), *poses[i],
                                search=search, labelled=labelled, icp_max_iters=icp_max_iters,
@@ -628,6 +640,8 @@ def poses_for_batch(
             args = network_outputs(batch["points"][b], batch_item(dict(outputs), b))
         if kwargs.get("search") and "depth" in batch and "K_depth" in batch:
             args["depth"], args["K_depth"] = batch["depth"][b], batch["K_depth"][b]
+            if "plane_mask" in batch:
+                args["plane_mask"] = batch["plane_mask"][b]
         result.append(
             poses_from_outputs(kp_model=kp_model, cls_to_obj=cls_to_obj, **args, **kwargs)
         )

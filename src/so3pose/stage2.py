@@ -13,7 +13,9 @@ Per frame and per class ``c`` that stage 1 predicts (:meth:`CropStage.refine`):
 1. **Mask.** Stage 1's centre of the object (the mean-shift mode of its points' centre votes)
    and the object's radius (its farthest keypoint from the centre, times ``radius_margin``) give
    a ball; the valid depth pixels in it take the label of their nearest sampled point in 3D
-   (within ``max_link`` m), and those labelled ``c`` are the object's pixels.
+   (within ``max_link`` m), and those labelled ``c`` are the object's pixels. Pixels of the
+   plane the sampling left out (the batch's ``plane_mask``) belong to no object: no sampled
+   point stands for them, and the nearest one would be the object's that stands on it.
 2. **Crop.** Their points, back-projected at full resolution, centred on their mean; ``n_points``
    of them drawn (distinct, or all repeated when fewer), with depth normals and colours.
 3. **Votes.** The crop network's K + 1 offsets per crop point give that point's votes for the
@@ -123,6 +125,7 @@ class CropStage:
         radius: float,
         tree: cKDTree | None = None,
         max_pixels: int | None = None,
+        background: np.ndarray | None = None,
     ) -> np.ndarray:
         """(M,) flat pixel indices of class ``c``'s object (step 1 of the module docstring).
 
@@ -132,7 +135,8 @@ class CropStage:
             centre of the object, camera frame; radius: the ball's radius, metres; tree: a
             ``cKDTree(points)`` to reuse; max_pixels: look at every ``s``-th row and column
             of the ball's bounding box only, with the smallest ``s`` that leaves at most this
-            many pixels (``None``: every pixel).
+            many pixels (``None``: every pixel); background: (H, W) bool pixels that belong to
+            no object (the plane the sampling left out), or None.
         """
         H, W = depth.shape
         z = float(centre[2])
@@ -146,7 +150,10 @@ class CropStage:
             return np.zeros(0, np.int64)
         s = pixel_stride((v1 - v0) * (u1 - u0), max_pixels)
         box = depth[v0:v1:s, u0:u1:s]
-        vv, uu = np.nonzero(np.isfinite(box) & (box > 0))
+        ok = np.isfinite(box) & (box > 0)
+        if background is not None:
+            ok &= ~background[v0:v1:s, u0:u1:s]
+        vv, uu = np.nonzero(ok)
         pix = ((vv * s + v0) * W + (uu * s + u0)).astype(np.int64)
         if len(pix) == 0:
             return pix
@@ -218,13 +225,14 @@ class CropStage:
             depth = batch["depth"][b].cpu().numpy().astype(np.float64)
             K = batch["K_depth"][b].cpu().numpy().astype(np.float64)
             rgb = batch["rgb"][b].cpu().numpy()
+            plane = batch["plane_mask"][b].cpu().numpy() if "plane_mask" in batch else None
             tree = cKDTree(points)
             crops = []  # (class, object, sampled point indices, crop)
             for c, idx_c, centre in zip(classes, idx, centres, strict=True):
                 kp = np.asarray(kp_model[c], np.float64)
                 radius = self.radius_margin * float(np.linalg.norm(kp - kp[-1], axis=1).max())
                 pix = self.object_pixels(depth, K, points, labels, c, centre, radius, tree,
-                                         self.max_pixels)  # fmt: skip
+                                         self.max_pixels, plane)  # fmt: skip
                 if len(pix) < MIN_CROP_POINTS:
                     self.n_skipped += 1
                     continue

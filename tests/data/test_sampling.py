@@ -193,6 +193,24 @@ def test_off_plane_pixels_drop_the_table_only(rng):
     assert len(kept) == len(obj) + 100 * 100  # the two boxes, nothing of the table
 
 
+def test_split_off_plane_gives_the_table_as_a_mask(rng):
+    """The pixels left out are exactly the valid table pixels, and sample_points returns them
+    (None without drop_plane or without a plane)."""
+    depth, _ = _table_scene()
+    depth[:5] = 0.0  # some pixels without depth: neither kept nor on the plane
+    pix = np.flatnonzero(depth > 0)
+    kept, on_plane = sampling.split_off_plane(depth, K_VGA, pix, rng)
+    assert on_plane is not None and on_plane.shape == depth.shape
+    flat = on_plane.reshape(-1)
+    assert not flat[kept].any() and not flat[depth.reshape(-1) == 0].any()
+    np.testing.assert_array_equal(np.sort(np.r_[kept, np.flatnonzero(flat)]), pix)
+    s = sampling.sample_points(depth, K_VGA, 256, rng, drop_plane=True)
+    assert s["plane_mask"] is not None and s["plane_mask"].sum() == flat.sum()
+    assert sampling.sample_points(depth, K_VGA, 256, rng)["plane_mask"] is None
+    noise = rng.uniform(0.5, 2.0, (120, 160)).astype(np.float32)
+    assert sampling.split_off_plane(noise, K_VGA, np.flatnonzero(noise > 0), rng)[1] is None
+
+
 def test_off_plane_pixels_keep_all_without_a_dominant_plane(rng):
     depth = rng.uniform(0.5, 2.0, (120, 160)).astype(np.float32)  # no plane at all
     pix = np.flatnonzero(depth > 0)

@@ -56,10 +56,14 @@ def make_sample(
     image_scale: float = 1.0,
     min_points: int = MIN_VALID_POINTS,
     drop_plane: bool = False,
+    with_plane_mask: bool = False,
 ) -> dict[str, Any]:
     """One training sample (torch tensors, no batch dim) from a frame.
 
     ``drop_plane``: draw the points off the frame's dominant plane (``so3pose.data.sampling``).
+    ``with_plane_mask``: add ``plane_mask (H, W)`` bool, the depth pixels of the plane left out
+    (all False when none were): whatever labels depth pixels from the sampled points (stage 2,
+    the search) must call them background, as no sampled point stands for them.
 
     Returns:
         dict with ``rgb (3,H',W')``, ``points (N,3)``, ``normals (N,3)``, ``pix_idx (N,)``,
@@ -73,7 +77,12 @@ def make_sample(
     tg = build_targets(s["points"], s["pix_full"], frame.instances, obj_ids, keypoints)
     H, W = frame.depth.shape
     rgb = resize_rgb(frame.rgb, image_scale)
+    extra = {}
+    if with_plane_mask:
+        mask = s["plane_mask"] if s["plane_mask"] is not None else np.zeros((H, W), bool)
+        extra["plane_mask"] = torch.from_numpy(np.ascontiguousarray(mask))
     return {
+        **extra,
         "rgb": torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).float() / 255.0,
         "points": torch.from_numpy(s["points"].astype(np.float32)),
         "normals": torch.from_numpy(np.ascontiguousarray(s["normals"], dtype=np.float32)),
@@ -243,7 +252,7 @@ class PoseDataset(Dataset):
         sample = make_sample(
             frame if self.targets else dataclasses.replace(frame, instances=[]), self.obj_ids,
             self.keypoints, self.n_points, rng, self.image_scale, self.min_points,
-            self.drop_plane,
+            self.drop_plane, with_plane_mask=self.with_depth,
         )  # fmt: skip
         if not self.targets:
             sample["gt"] = [bop.GTInstance(obj_id=x.obj_id, R=x.R, t=x.t) for x in frame.instances]
@@ -265,7 +274,7 @@ class PoseDataset(Dataset):
 
 
 STACKED = ("rgb", "points", "normals", "pix_idx", "labels", "kp_ofst", "ctr_ofst", "K")
-OPTIONAL_STACKED = ("depth", "K_depth")
+OPTIONAL_STACKED = ("depth", "K_depth", "plane_mask")
 """Stacked when every kept sample has them (``PoseDataset(with_depth=True)``)."""
 
 

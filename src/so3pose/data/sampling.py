@@ -163,15 +163,29 @@ def off_plane_pixels(
     min_keep: int = MIN_VALID_POINTS,
     threshold: float = PLANE_THRESHOLD,
 ) -> np.ndarray:
-    """The valid pixels ``pix`` (M,) that are not on the frame's dominant plane.
+    """The valid pixels ``pix`` (M,) that are not on the frame's dominant plane (the first
+    result of :func:`split_off_plane`)."""
+    return split_off_plane(depth, K, pix, rng, min_keep, threshold)[0]
+
+
+def split_off_plane(
+    depth: np.ndarray,
+    K: np.ndarray,
+    pix: np.ndarray,
+    rng: np.random.Generator,
+    min_keep: int = MIN_VALID_POINTS,
+    threshold: float = PLANE_THRESHOLD,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The valid pixels ``pix`` (M,) off the frame's dominant plane, and the plane's pixels.
 
     Args:
         depth: (H, W) depth in metres; K: (3, 3); pix: (M,) increasing flat indices of the
             valid pixels of ``depth``.
 
     Returns:
-        (M',) int64 flat pixel indices, a subset of ``pix`` in the same order: those farther
-        than ``threshold`` from the RANSAC plane, or all of ``pix`` when the plane holds under
+        ``(kept, on_plane)``: (M',) int64 flat pixel indices, a subset of ``pix`` in the same
+        order, those farther than ``threshold`` from the RANSAC plane; and (H, W) bool, the
+        valid pixels left out for being on it. ``(pix, None)`` when the plane holds under
         ``MIN_PLANE_FRACTION`` of them or fewer than ``min_keep`` would stay.
     """
     K = np.asarray(K, np.float64)
@@ -179,14 +193,14 @@ def off_plane_pixels(
     fit_pix = pix[rng.choice(len(pix), n_fit, replace=False)] if len(pix) > n_fit else pix
     plane = fit_dominant_plane(backproject_pixels(depth, K, fit_pix), threshold, rng)
     if plane is None or plane.inlier_fraction < MIN_PLANE_FRACTION:
-        return pix
+        return pix, None
     far = np.abs(plane_distance_image(depth, K, plane)).reshape(-1) >= threshold
     valid = np.zeros(depth.size, dtype=bool)
     valid[pix] = True
     kept = np.flatnonzero(far & valid)
     if len(kept) < min_keep or len(kept) > (1.0 - MIN_PLANE_FRACTION) * len(pix):
-        return pix
-    return kept
+        return pix, None
+    return kept, (valid & ~far).reshape(depth.shape)
 
 
 def sample_points(
@@ -214,7 +228,8 @@ def sample_points(
         unit normals towards the camera (0 where none could be estimated); ``pix_full`` (N,)
         int64 flat index ``v * W + u`` into the depth image; ``pix_idx`` (N,) int64 flat index
         into the (resized) RGB image; ``n_valid`` number of valid depth pixels; ``n_kept`` the
-        number of pixels the points were drawn from (``n_valid`` less the plane's).
+        number of pixels the points were drawn from (``n_valid`` less the plane's);
+        ``plane_mask`` (H, W) bool, the plane's pixels left out (None: none were).
     """
     if n_points < 1:
         raise So3poseError(f"n_points must be positive, got {n_points}")
@@ -226,8 +241,9 @@ def sample_points(
         raise TooFewPoints(f"only {len(pix)} valid depth points (fewer than {min_points})")
     n_valid = len(pix)
     H, W = d.shape
+    on_plane = None
     if drop_plane:
-        pix = off_plane_pixels(d, K, pix, rng, min_keep=min_points)
+        pix, on_plane = split_off_plane(d, K, pix, rng, min_keep=min_points)
         sel = choose_evenly(pix, W, n_points, rng)
     else:
         sel = choose_indices(len(pix), n_points, rng)
@@ -241,6 +257,7 @@ def sample_points(
         "pix_idx": scale_pixel_index(pix_full, H, W, image_scale),
         "n_valid": n_valid,
         "n_kept": len(pix),
+        "plane_mask": on_plane,
     }
 
 
