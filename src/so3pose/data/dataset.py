@@ -21,6 +21,9 @@ Batch dict (DESIGN §6, torch tensors, B = number of kept samples):
     ``kp_ofst (B,K,N,3) float32``, ``ctr_ofst (B,1,N,3) float32`` (``p - (R kp + t)``, metres);
     ``K (B,3,3) float64`` (of ``rgb``); ``scene_id (B,)``, ``im_id (B,)`` int64;
     ``gt``: list (len B) of lists of ``bop.GTInstance``; ``n_skipped`` int; ``batch_size`` int (B).
+    With ``with_depth`` also ``depth (B,H0,W0) float32`` metres, ``K_depth (B,3,3) float64`` and
+    ``plane_mask (B,H0,W0) bool``: the depth pixels of the plane the sampling left out
+    (``drop_plane``), background for whatever labels depth pixels from the sampled points.
 """
 
 import bisect
