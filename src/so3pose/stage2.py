@@ -49,7 +49,8 @@ __all__ = ["MIN_CROP_POINTS", "CropStage", "load_crop_stage", "save_crop_stage",
 MIN_CROP_POINTS = 30
 """Fewest object pixels with depth for a crop (fewer: stage 1's offsets are kept)."""
 MAX_BALL_PIXELS = 4096
-"""Default of :class:`CropStage`'s ``max_pixels`` (a 240x320 frame's objects have fewer)."""
+"""Default of :class:`CropStage`'s ``max_pixels``: the demo's objects (0.35-0.8 m, 240x320)
+have balls of up to ~25 000 pixels, looked at on every 2nd or 3rd row and column."""
 KIND = "so3pose-crop-stage"
 
 
