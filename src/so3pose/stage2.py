@@ -42,7 +42,8 @@ from scipy.spatial import cKDTree
 from so3pose.errors import So3poseError
 from so3pose.geometry import fit_rigid, normals_at_pixels, project_points
 from so3pose.geometry.camera import _backproject  # depth checked once per frame by the caller
-from so3pose.pose import DENSE_LABEL_DIST
+from so3pose.pose import DENSE_LABEL_DIST, group_by_class, vote_centres
+from so3pose.voting import DEFAULT_BANDWIDTH
 
 __all__ = ["MIN_CROP_POINTS", "CropStage", "load_crop_stage", "save_crop_stage", "stage2_file"]
 
@@ -222,7 +223,7 @@ class CropStage:
             if not classes:
                 continue
             idx = [np.flatnonzero(labels == c) for c in classes]
-            centres = _stage1_centres(points, ctr_ofst[b, 0].cpu().numpy(), idx)
+            centres = _stage1_centres(points, ctr_ofst[b], labels, classes)
             depth = batch["depth"][b].cpu().numpy().astype(np.float64)
             K = batch["K_depth"][b].cpu().numpy().astype(np.float64)
             rgb = batch["rgb"][b].cpu().numpy()
@@ -274,24 +275,20 @@ class CropStage:
             ctr_ofst[0, idx] = new_t[-1]
 
 
-def _stage1_centres(points: np.ndarray, ctr_ofst: np.ndarray, idx: list[np.ndarray]) -> np.ndarray:
-    """(C, 3) stage 1's centre of each class: the mean-shift mode of its points' centre votes,
-    all classes in one padded call.
+def _stage1_centres(
+    points: np.ndarray, ctr_ofst: torch.Tensor, labels: np.ndarray, classes: list[int]
+) -> np.ndarray:
+    """(C, 3) stage 1's centre of each of ``classes``: step 1 of :mod:`so3pose.pose` (the
+    mean-shift mode of the class's centre votes, all classes in one call), in float64.
 
     Args:
-        points: (N, 3) sampled points; ctr_ofst: (N, 3) their centre offsets (metres);
-        idx: each class's point indices (non-empty).
+        points: (N, 3) sampled points; ctr_ofst: (1, N, 3) their centre offsets (metres);
+        labels: (N,) their classes; classes: classes with at least one point.
     """
-    from so3pose.voting import mean_shift
-
-    n = max(len(i) for i in idx)
-    votes = torch.zeros(len(idx), n, 3, dtype=torch.float64)
-    mask = torch.zeros(len(idx), n, dtype=torch.bool)
-    for j, i in enumerate(idx):
-        votes[j, : len(i)] = torch.as_tensor(points[i] - ctr_ofst[i])
-        mask[j, : len(i)] = True
-    modes, _ = mean_shift(votes, mask=mask)
-    return modes.numpy()
+    groups = group_by_class(torch.as_tensor(labels), classes, 1)
+    centres = vote_centres(torch.as_tensor(points), ctr_ofst.cpu().double(), groups,
+                           DEFAULT_BANDWIDTH, tol=1e-5, n_seeds=32, inlier_radius=None)  # fmt: skip
+    return centres.mode.numpy()
 
 
 def _net_device(net: Any) -> torch.device:
