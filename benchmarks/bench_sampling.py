@@ -62,7 +62,7 @@ def main() -> None:
     plane = fit_dominant_plane(pts, sampling.PLANE_THRESHOLD, rng)
     t_dist = median_ms(lambda r: sampling.plane_distance_image(f0.depth, f0.K, plane),
                        args.repeats)  # fmt: skip
-    kept = sampling.off_plane_pixels(f0.depth, f0.K, pix, rng)
+    kept = sampling.split_off_plane(f0.depth, f0.K, pix, rng)[0]
     t_even = median_ms(lambda r: sampling.choose_evenly(kept, 640, N, rng), args.repeats)
     print(f"  sample_points, uniform (drop_plane off)   {t_uni:7.2f} ms   points on objects "
           f"{100 * np.mean(share[False]):5.1f} %")  # fmt: skip

@@ -185,10 +185,10 @@ def test_plane_distance_image_equals_distances_of_backprojected_points(rng):
     np.testing.assert_allclose(got, expected, atol=1e-5)  # float32 image
 
 
-def test_off_plane_pixels_drop_the_table_only(rng):
+def test_split_off_plane_drops_the_table_only(rng):
     depth, obj = _table_scene()
     pix = np.flatnonzero(depth > 0)
-    kept = sampling.off_plane_pixels(depth, K_VGA, pix, rng)
+    kept = sampling.split_off_plane(depth, K_VGA, pix, rng)[0]
     assert set(obj.tolist()) <= set(kept.tolist())
     assert len(kept) == len(obj) + 100 * 100  # the two boxes, nothing of the table
 
@@ -211,13 +211,13 @@ def test_split_off_plane_gives_the_table_as_a_mask(rng):
     assert sampling.split_off_plane(noise, K_VGA, np.flatnonzero(noise > 0), rng)[1] is None
 
 
-def test_off_plane_pixels_keep_all_without_a_dominant_plane(rng):
+def test_split_off_plane_keeps_all_without_a_dominant_plane(rng):
     depth = rng.uniform(0.5, 2.0, (120, 160)).astype(np.float32)  # no plane at all
     pix = np.flatnonzero(depth > 0)
-    np.testing.assert_array_equal(sampling.off_plane_pixels(depth, K_VGA, pix, rng), pix)
+    np.testing.assert_array_equal(sampling.split_off_plane(depth, K_VGA, pix, rng)[0], pix)
     table, _ = _table_scene(small=(0, 0, 0), big=(0, 0, 0))  # nothing but the table
     pix = np.flatnonzero(table > 0)
-    np.testing.assert_array_equal(sampling.off_plane_pixels(table, K_VGA, pix, rng), pix)
+    np.testing.assert_array_equal(sampling.split_off_plane(table, K_VGA, pix, rng)[0], pix)
 
 
 def test_small_far_object_receives_points_with_drop_plane():

@@ -80,12 +80,7 @@ def make_sample(
     tg = build_targets(s["points"], s["pix_full"], frame.instances, obj_ids, keypoints)
     H, W = frame.depth.shape
     rgb = resize_rgb(frame.rgb, image_scale)
-    extra = {}
-    if with_plane_mask:
-        mask = s["plane_mask"] if s["plane_mask"] is not None else np.zeros((H, W), bool)
-        extra["plane_mask"] = torch.from_numpy(np.ascontiguousarray(mask))
-    return {
-        **extra,
+    sample = {
         "rgb": torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).float() / 255.0,
         "points": torch.from_numpy(s["points"].astype(np.float32)),
         "normals": torch.from_numpy(np.ascontiguousarray(s["normals"], dtype=np.float32)),
@@ -98,6 +93,10 @@ def make_sample(
         "im_id": frame.im_id,
         "gt": [bop.GTInstance(obj_id=x.obj_id, R=x.R, t=x.t) for x in frame.instances],
     }
+    if with_plane_mask:
+        mask = s["plane_mask"] if s["plane_mask"] is not None else np.zeros((H, W), bool)
+        sample["plane_mask"] = torch.from_numpy(np.ascontiguousarray(mask))
+    return sample
 
 
 def depth_entries(depth: np.ndarray, K: np.ndarray) -> dict[str, torch.Tensor]:

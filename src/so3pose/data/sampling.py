@@ -155,19 +155,6 @@ def plane_distance_image(depth: np.ndarray, K: np.ndarray, plane: Plane) -> np.n
     return depth.astype(np.float32, copy=False) * ray + np.float32(plane.offset)
 
 
-def off_plane_pixels(
-    depth: np.ndarray,
-    K: np.ndarray,
-    pix: np.ndarray,
-    rng: np.random.Generator,
-    min_keep: int = MIN_VALID_POINTS,
-    threshold: float = PLANE_THRESHOLD,
-) -> np.ndarray:
-    """The valid pixels ``pix`` (M,) that are not on the frame's dominant plane (the first
-    result of :func:`split_off_plane`)."""
-    return split_off_plane(depth, K, pix, rng, min_keep, threshold)[0]
-
-
 def split_off_plane(
     depth: np.ndarray,
     K: np.ndarray,
