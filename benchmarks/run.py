@@ -453,12 +453,10 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
 
     times["stage 2"] = timed(run_stage2, repeats)
 
+    every_pixel = CropStage(stage2.net, obj_ids, stage2.keypoints, 128, max_pixels=None)
+
     def run_stage2_every_pixel():
-        stage2.max_pixels = None
-        try:
-            return stage2.refine(s2_batch, s2_out, cls_to_obj, image_scale, kp_model)
-        finally:
-            stage2.max_pixels = MAX_BALL_PIXELS
+        return every_pixel.refine(s2_batch, s2_out, cls_to_obj, image_scale, kp_model)
 
     pairs.append(
         (
