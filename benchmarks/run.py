@@ -14,7 +14,8 @@ One command (``python benchmarks/run.py`` or ``so3pose bench``) prints, on the C
    ``onnx`` (ONNX Runtime, ``so3pose.runtime_onnx``; the kNN graph is computed outside the
    graph by cKDTree in both; left out with a one-line note when onnx / onnxruntime are not
    installed). The ``small`` model sees the RGB image at its configured size
-   (240x320, ``image_scale`` 0.5) and samples 2048 points; ``paper`` 480x640 and 12800 points.
+   (240x320, ``image_scale`` 0.5) and samples 1024 points; ``paper`` 480x640 and 12800 points:
+   the counts ``so3pose train`` uses by default and the shipped checkpoint runs at.
 2. **Training throughput** (samples/s) of a full step (forward, losses incl. the SO3 loss,
    backward, Adam) on batches of real samples of rendered frames (batch 4 for ``small``,
    2 for ``paper``), the data preparation per sample (``make_sample`` with targets), and the
@@ -222,7 +223,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
     The network, its inputs and the voting run on :data:`DEVICE`; point sampling, the kNN
     reference pairs and ICP on the CPU (as in ``Estimator``); ONNX Runtime on the CPU only.
     """
-    from so3pose.config import TrainConfig
+    from so3pose.config import TrainConfig, default_n_points
     from so3pose.data.dataset import make_sample
     from so3pose.estimator import Estimator
     from so3pose.geometry import fit_rigid
@@ -236,7 +237,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
     torch.manual_seed(0)
     model = build_model(name, n_objects=len(obj_ids)).eval().to(DEVICE)
     cfg = model.cfg
-    n_points = 1024 if quick else cfg.n_points
+    n_points = 1024 if quick else default_n_points(name)
     H, W = frame.depth.shape
     image_scale = cfg.image_size[1] / W
     if quick:
@@ -432,6 +433,19 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         return poses_from_outputs(kp_model=kp_model, cls_to_obj=cls_to_obj, **outs)
 
     times["end to end (torch)"] = timed(lambda: end_to_end(model), repeats)
+
+    def end_to_end_blas_every_core():
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(os.cpu_count(), user_api="blas"):  # the libraries' default
+            end_to_end(model)
+
+    pairs.append(
+        (
+            "end to end: numpy's BLAS threads on every core -> one (so3pose.blas)",
+            *compare(end_to_end_blas_every_core, lambda: end_to_end(model), repeats),
+        )
+    )
     # Stage 2 (so3pose.stage2): the shipped crop network design (canon) on the frame's depth;
     # untrained weights (the time does not depend on them), the noisy outputs' labels as stage 1's.
     from so3pose.models.crop_nets import make_crop_net
@@ -544,6 +558,7 @@ def _pose_errors(hyps, frame) -> tuple[float, float]:
 # -- 2. training ---------------------------------------------------------------------------------
 def train_child(name: str, batch_size: int, repeats: int, quick: bool) -> dict:
     """Median time of a training step and the peak RSS of this process (run fresh)."""
+    from so3pose.config import default_n_points
     from so3pose.data.dataset import collate, make_sample
     from so3pose.models import build_model
 
@@ -551,7 +566,7 @@ def train_child(name: str, batch_size: int, repeats: int, quick: bool) -> dict:
     torch.manual_seed(0)
     model = build_model(name, n_objects=len(obj_ids)).train().to(DEVICE)
     cfg = model.cfg
-    n_points = 1024 if quick else cfg.n_points
+    n_points = 1024 if quick else default_n_points(name)
     image_scale = cfg.image_size[1] / frame.depth.shape[1]
     if quick:
         image_scale = min(image_scale, 0.25)
@@ -809,13 +824,16 @@ def main(argv: list[str] | None = None) -> int:
     DEVICE = torch.device(args.device)
     repeats = args.repeats or (2 if args.quick else 5)
     if args.child:
+        from so3pose.blas import one_blas_thread
+
         kind, name = args.child[0], args.child[1]
-        if kind == "latency":
-            res = latency_child(name, repeats, args.quick, args.backends or ["torch"])
-        elif kind == "ratios":
-            res = {"rows": ratios(args.quick, repeats)}
-        else:
-            res = train_child(name, int(args.child[2]), repeats, args.quick)
+        with one_blas_thread():  # as so3pose.Estimator.predict and the so3pose CLI run
+            if kind == "latency":
+                res = latency_child(name, repeats, args.quick, args.backends or ["torch"])
+            elif kind == "ratios":
+                res = {"rows": ratios(args.quick, repeats)}
+            else:
+                res = train_child(name, int(args.child[2]), repeats, args.quick)
         print(json.dumps(res))
         return 0
 
@@ -825,6 +843,9 @@ def main(argv: list[str] | None = None) -> int:
 
         policy = args.omp_wait_policy.upper()
         os.environ["OMP_WAIT_POLICY"] = default_wait_policy() if policy == "AUTO" else policy
+    # The children load numpy's BLAS at its own default (a thread per core) and limit it to one
+    # thread as the so3pose CLI and Estimator.predict do, so that the pair above can undo it.
+    os.environ.pop("OPENBLAS_NUM_THREADS", None)
     backends, onnx_note = resolve_backends(args.backends)
     if args.device == "cuda" and "onnx" in backends:
         backends.remove("onnx")

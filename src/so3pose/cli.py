@@ -62,8 +62,10 @@ def default_threads(load: float | None = None, cores: int | None = None) -> int:
     return cores if default_wait_policy(load, cores) == "ACTIVE" else 1
 
 
-# Set before any command imports torch; an explicit OMP_WAIT_POLICY of the user wins.
+# Set before any command imports torch or numpy; a value the user set wins.
 os.environ.setdefault("OMP_WAIT_POLICY", default_wait_policy())
+# numpy's OpenBLAS threads spin after each call and take the cores from torch's (so3pose.blas).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from so3pose.errors import So3poseError  # noqa: E402  (after the OpenMP setting)
 

@@ -66,6 +66,11 @@ def cli(**options: Any) -> dict[str, Any]:
     return {"cli": options}
 
 
+def default_n_points(model: str) -> int:
+    """Points per frame a run of ``model`` trains on (and its checkpoint runs at) by default."""
+    return 12800 if model == "paper" else 1024
+
+
 @dataclass
 class TrainConfig:
     """Everything ``so3pose train`` needs; saved resolved as ``RUN/config.json``.
@@ -187,9 +192,7 @@ class TrainConfig:
 
     @property
     def resolved_n_points(self) -> int:
-        if self.n_points is not None:
-            return self.n_points
-        return 12800 if self.model == "paper" else 1024
+        return self.n_points if self.n_points is not None else default_n_points(self.model)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

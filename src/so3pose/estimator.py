@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from so3pose.blas import one_blas_thread
 from so3pose.data.sampling import MIN_VALID_POINTS
 from so3pose.engine.checkpoint import resolve_checkpoint
 from so3pose.errors import So3poseError
@@ -271,5 +272,7 @@ class Estimator:
             So3poseError: mismatched sizes, too little valid depth, bad K.
         """
         check_frame(rgb, depth, K)
-        batch = self.frame_batch(rgb, depth, K, with_depth=search or self.stage2 is not None)
-        return [tuple(p) for p in self.poses_for_batch(batch, icp=icp, search=search)[0]]  # type: ignore[misc]
+        with one_blas_thread():  # numpy's spinning BLAS threads would slow the network
+            batch = self.frame_batch(rgb, depth, K, with_depth=search or self.stage2 is not None)
+            poses = self.poses_for_batch(batch, icp=icp, search=search)[0]
+        return [tuple(p) for p in poses]  # type: ignore[misc]
