@@ -440,3 +440,21 @@ def test_scene_consistency_releases_a_segmentation_bleed_at_a_contact():
     # measured: object 1 14.6 -> 5.3 deg; object 2 0.11 deg both ways
     assert without[1] > 10.0 and with_[1] < without[1] / 2
     assert with_[2] < 0.5 and without[2] < 0.5
+
+
+def test_nearest_labels_match_brute_force_with_and_without_a_tree():
+    from scipy.spatial import cKDTree
+
+    from so3pose.pose import nearest_labels
+
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-0.1, 0.1, (200, 3))
+    labels = rng.integers(0, 4, 200)
+    query = rng.uniform(-0.12, 0.12, (500, 3))
+    d = np.linalg.norm(query[:, None] - points[None], axis=-1)
+    want = np.where(d.min(1) <= 0.01, labels[d.argmin(1)], 0)
+    np.testing.assert_array_equal(nearest_labels(query, points, labels, 0.01), want)
+    tree = cKDTree(points)
+    np.testing.assert_array_equal(nearest_labels(query, points, labels, 0.01, tree), want)
+    assert nearest_labels(query[:0], points, labels).shape == (0,)
+    assert not nearest_labels(query, points[:0], labels[:0]).any()

@@ -73,6 +73,36 @@ at 1.5 cm, a quarter of the object pixels stayed unlabelled, most at the object'
 thin parts (0.77 recall, 0.98 precision on 15 demo test frames; 4 cm: 0.95 and 0.98)."""
 
 
+def nearest_labels(
+    query: np.ndarray,
+    points: np.ndarray,
+    labels: np.ndarray,
+    max_dist: float = DENSE_LABEL_DIST,
+    tree: Any = None,
+) -> np.ndarray:
+    """The labelling rule of the dense pixels: each query point takes the class of its nearest
+    sampled point within ``max_dist`` (0, background, when there is none).
+
+    Args:
+        query: (M, 3) back-projected pixels; points: (N, 3) finite sampled points, both camera
+            frame, metres; labels: (N,) their classes; max_dist: metres; tree: a
+            ``scipy.spatial.cKDTree(points)`` to reuse, or None.
+
+    Returns:
+        (M,) int64 classes.
+    """
+    from scipy.spatial import cKDTree
+
+    lab = np.zeros(len(query), dtype=np.int64)
+    if len(query) == 0 or len(points) == 0:
+        return lab
+    tree = tree if tree is not None else cKDTree(points)
+    dist, nearest = tree.query(query, k=1, distance_upper_bound=max_dist)
+    hit = np.isfinite(dist)
+    lab[hit] = np.asarray(labels)[nearest[hit]]
+    return lab
+
+
 def dense_labels(
     points: np.ndarray,
     labels: np.ndarray,
@@ -81,7 +111,7 @@ def dense_labels(
     max_dist: float = DENSE_LABEL_DIST,
     background: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Labels of every valid depth pixel from the nearest labelled sampled point.
+    """Labels of every valid depth pixel by :func:`nearest_labels`.
 
     Args:
         points: (N, 3) sampled points, camera frame, metres; labels: (N,) their classes.
@@ -94,20 +124,14 @@ def dense_labels(
         ``(dense_points (M, 3), dense_labels (M,))``: the back-projected valid pixels and the
         class of the nearest sampled point within ``max_dist`` (0 otherwise).
     """
-    from scipy.spatial import cKDTree
-
     from so3pose.geometry.camera import backproject_pixels
 
     pix = np.flatnonzero(np.isfinite(depth) & (depth > 0))
     dense = backproject_pixels(depth, K, pix)
     ok_pts = np.isfinite(points).all(1)
-    lab = np.zeros(len(dense), dtype=np.int64)
-    if ok_pts.any() and len(dense):
-        d, j = cKDTree(points[ok_pts]).query(dense, k=1, distance_upper_bound=max_dist)
-        hit = np.isfinite(d)
-        if background is not None:
-            hit &= ~np.asarray(background, bool).reshape(-1)[pix]
-        lab[hit] = labels[ok_pts][j[hit]]
+    lab = nearest_labels(dense, points[ok_pts], labels[ok_pts], max_dist)
+    if background is not None:
+        lab[np.asarray(background, bool).reshape(-1)[pix]] = 0
     return dense, lab
 
 

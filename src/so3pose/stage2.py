@@ -42,7 +42,7 @@ from scipy.spatial import cKDTree
 from so3pose.errors import So3poseError
 from so3pose.geometry import fit_rigid, normals_at_pixels, project_points
 from so3pose.geometry.camera import _backproject  # depth checked once per frame by the caller
-from so3pose.pose import DENSE_LABEL_DIST, group_by_class, vote_centres
+from so3pose.pose import DENSE_LABEL_DIST, group_by_class, nearest_labels, vote_centres
 from so3pose.voting import DEFAULT_BANDWIDTH
 
 __all__ = ["MIN_CROP_POINTS", "CropStage", "load_crop_stage", "save_crop_stage", "stage2_file"]
@@ -165,12 +165,7 @@ class CropStage:
         if len(pix) == 0:
             return pix
         # the labelling rule of pose.dense_labels, on the ball's pixels only
-        tree = tree if tree is not None else cKDTree(points)
-        dist, nearest = tree.query(pts, distance_upper_bound=self.max_link)
-        hit = np.isfinite(dist)
-        own = np.zeros(len(pix), dtype=bool)
-        own[hit] = labels[nearest[hit]] == c
-        return pix[own]
+        return pix[nearest_labels(pts, points, labels, self.max_link, tree) == c]
 
     def _crop(self, depth, K, rgb, image_scale, pix, rng):
         """Centred crop (n, 3), its pixels (n,), colours (n, 3) in [0, 1], points and centre."""
