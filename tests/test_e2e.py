@@ -96,6 +96,8 @@ def test_default_wait_policy_spins_only_on_an_idle_machine():
     assert default_wait_policy(load=1.0, cores=2) == "PASSIVE"
     assert default_wait_policy(load=7.9, cores=16) == "ACTIVE"
     assert default_wait_policy(load=9.0, cores=16) == "PASSIVE"
+    assert default_wait_policy(load=0.0, cores=2, command="train") == "PASSIVE"
+    assert default_wait_policy(load=0.0, cores=2, command="evaluate") == "ACTIVE"
 
 
 def test_default_threads_use_every_core_only_on_an_idle_machine():

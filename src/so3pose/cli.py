@@ -12,13 +12,20 @@ import sys
 import time
 
 
-def default_wait_policy(load: float | None = None, cores: int | None = None) -> str:
+def default_wait_policy(
+    load: float | None = None, cores: int | None = None, command: str | None = None
+) -> str:
     """OpenMP wait policy for this run: spin (ACTIVE) on an idle machine, sleep when it is busy.
 
     Spinning workers made the ``small`` network 1.5x faster on idle cores (75 vs 113 ms at 2
     threads) but 3-30x slower whenever another process held a core (docs/performance.md), so
-    PASSIVE is chosen once the 1-minute load average reaches half the cores.
+    PASSIVE is chosen once the 1-minute load average reaches half the cores. ``train`` always
+    sleeps: spinning did not make training faster on the idle 2-core machine (0.33 against
+    0.32-0.37 steps/s), and a run of hours that spins makes everything started beside it, and
+    itself, several times slower.
     """
+    if command == "train":
+        return "PASSIVE"
     try:
         load = os.getloadavg()[0] if load is None else load
     except OSError:
@@ -63,7 +70,9 @@ def default_threads(load: float | None = None, cores: int | None = None) -> int:
 
 
 # Set before any command imports torch or numpy; a value the user set wins.
-os.environ.setdefault("OMP_WAIT_POLICY", default_wait_policy())
+os.environ.setdefault(
+    "OMP_WAIT_POLICY", default_wait_policy(command=sys.argv[1] if len(sys.argv) > 1 else None)
+)
 # numpy's OpenBLAS threads spin after each call and take the cores from torch's (so3pose.blas).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
