@@ -71,6 +71,10 @@ STAGES = (
 )
 
 
+REFERENCE_POINTS = 2048
+"""Points of the VN-encoder reference row: the count the latency tables used before 6d1efaa."""
+
+
 # -- timing helpers ------------------------------------------------------------------------------
 DEVICE = torch.device("cpu")
 """Where the measured network runs (``--device``); set by the child processes."""
@@ -316,6 +320,27 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
             )
         )
         times["vn"] = timed(stage_vn, repeats)
+        if not quick and n_points != REFERENCE_POINTS:
+            # the VN encoder at the point count of the earlier tables: how fast this machine
+            # runs today, for comparing figures across runs (rows compare only within a run)
+            ref = Estimator(
+                model,
+                obj_ids,
+                est.keypoints,
+                model_points,
+                n_points=REFERENCE_POINTS,
+                image_scale=image_scale,
+                drop_plane=drop_plane,
+                device=DEVICE,
+            )
+            ref_batch = ref.frame_batch(rgb, depth, K)
+            ref_pts = ref_batch["points"] - ref_batch["points"].mean(dim=1, keepdim=True)
+            ref_nrm = ref_batch["normals"]
+
+            def stage_vn_reference():
+                model.encode_points(ref_pts, ref_nrm, knn_indices(ref_pts, gk))
+
+            times["vn reference"] = timed(stage_vn_reference, repeats)
         times["knn"] = timed(lambda: knn_indices(centred, gk), repeats)
         n_stages = len(cfg.vn_channels)
         pairs.append(
@@ -678,6 +703,7 @@ def ratios(quick: bool, repeats: int) -> list[tuple[str, str]]:
 LATENCY_ROWS = (
     *STAGES,
     ("knn", "  of which kNN (cKDTree, once)"),
+    ("vn reference", f"VN encoder, {REFERENCE_POINTS} pts (machine ref.)"),
     ("network (torch)", "network, torch eager (forward)"),
     ("network (torch, AMP)", "network, torch eager + autocast"),
     ("network (onnx)", "network, ONNX Runtime"),
