@@ -8,8 +8,9 @@ than its stages one by one (docs/performance.md). The numpy work of a frame is s
 thread costs it nothing measurable.
 
 The command line sets ``OPENBLAS_NUM_THREADS=1`` before numpy is imported (a value of the user's
-wins); :meth:`so3pose.Estimator.predict` limits the loaded BLAS libraries with
-:func:`one_blas_thread` (``threadpoolctl``) for the call, so library users get the same.
+wins); :meth:`so3pose.Estimator.predict` and the frames of :mod:`so3pose.engine.evaluate` limit
+the loaded BLAS libraries with :func:`one_blas_thread` (``threadpoolctl``), so that library users
+get the same.
 """
 
 import contextlib

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from so3pose.blas import one_blas_thread
 from so3pose.config import EvalConfig
 from so3pose.engine.logging_utils import write_json_atomic
 from so3pose.errors import So3poseError
@@ -237,7 +238,8 @@ def _init_worker(cfg: EvalConfig, outs: dict[str, "_ModeOutput"], with_depth: bo
 
 def _worker_frame(index: int) -> _FrameResult:
     assert _WORKER_PASS is not None
-    return _evaluate_frame(_WORKER_PASS, index, _collate([_WORKER_PASS.frames[index]]))
+    with one_blas_thread():  # as Estimator.predict: numpy's spinning BLAS would slow torch
+        return _evaluate_frame(_WORKER_PASS, index, _collate([_WORKER_PASS.frames[index]]))
 
 
 def _frame_results(cfg: EvalConfig, p: _Pass, outs, with_depth: bool):
@@ -248,8 +250,9 @@ def _frame_results(cfg: EvalConfig, p: _Pass, outs, with_depth: bool):
     if cfg.jobs <= 1 or n <= 1:
         loader = DataLoader(p.frames, batch_size=1, shuffle=False, num_workers=cfg.workers,
                             collate_fn=_collate)  # fmt: skip
-        for i, batch in enumerate(loader):
-            yield _evaluate_frame(p, i, batch)
+        with one_blas_thread():  # the frames' sampling (in the loader) and the network
+            for i, batch in enumerate(loader):
+                yield _evaluate_frame(p, i, batch)
         return
     import multiprocessing
 
