@@ -459,10 +459,12 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
 
     times["end to end (torch)"] = timed(lambda: end_to_end(model), repeats)
 
-    def end_to_end_blas_every_core():
-        from threadpoolctl import threadpool_limits
+    from threadpoolctl import ThreadpoolController
 
-        with threadpool_limits(os.cpu_count(), user_api="blas"):  # the libraries' default
+    blas = ThreadpoolController()  # looked up once (~2 ms), outside the timed calls
+
+    def end_to_end_blas_every_core():
+        with blas.limit(limits=os.cpu_count(), user_api="blas"):  # the libraries' default
             end_to_end(model)
 
     pairs.append(
