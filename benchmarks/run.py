@@ -213,13 +213,6 @@ def _sampling_before(depth, K, n_points, rng, image_scale):
     return pts[sel], normals[pix[sel]], scale_pixel_index(pix[sel], H, W, image_scale)
 
 
-def _edge_pool_every_edge(conv, nbr: torch.Tensor, ctr: torch.Tensor) -> torch.Tensor:
-    """Reference of the optimisation: EdgeConv's eval pooling with BN and LeakyReLU on every
-    edge before the max (``EdgeConv._pooled_eval`` takes the max first)."""
-    edge = conv.bn(nbr + ctr.unsqueeze(-1))
-    return torch.nn.functional.leaky_relu(edge, conv.negative_slope).amax(dim=-1)
-
-
 def _e2i_einsum(f: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     return torch.einsum("bcdn,bjdn->bcjn", f, t)  # a batch of N tiny matmuls
 
@@ -510,23 +503,6 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         (
             f"stage 2: every pixel of each object's ball -> at most {MAX_BALL_PIXELS} looked at",
             *compare(run_stage2_every_pixel, run_stage2, repeats),
-        )
-    )
-
-    from so3pose.nn.baseline import EdgeConv
-
-    def run_stage2_pool_every_edge():
-        pooled = EdgeConv._pooled_eval
-        EdgeConv._pooled_eval = _edge_pool_every_edge  # type: ignore[method-assign]
-        try:
-            return run_stage2()
-        finally:
-            EdgeConv._pooled_eval = pooled  # type: ignore[method-assign]
-
-    pairs.append(
-        (
-            "stage 2: crop network's EdgeConv, BN + LeakyReLU on every edge -> max first (eval)",
-            *compare(run_stage2_pool_every_edge, run_stage2, repeats),
         )
     )
 

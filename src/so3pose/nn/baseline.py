@@ -49,34 +49,10 @@ class EdgeConv(nn.Module):
                 raise So3poseError(f"EdgeConv: expected {self.c_center} centre channels g")
             centre = torch.cat([f, g], dim=1)
             w_ctr = torch.cat([w_ctr, self.weight[:, 2 * c :]], dim=1)
-        nbr = gather_neighbors(torch.matmul(w_nbr, f), idx)  # (B, c_out, N, k)
-        ctr = torch.matmul(w_ctr, centre)  # (B, c_out, N)
-        if self.training:  # batch statistics over every edge
-            edge = F.leaky_relu(self.bn(nbr + ctr.unsqueeze(-1)), self.negative_slope)
-            return edge.amax(dim=-1)
-        return self._pooled_eval(nbr, ctr)
-
-    def _pooled_eval(self, nbr: Tensor, ctr: Tensor) -> Tensor:
-        """The eval-mode result with the max taken first: the same values, one pass over the
-        ``(B, c_out, N, k)`` edges instead of four (add, BN, LeakyReLU, max).
-
-        With running statistics, BN is ``y = a x + b`` per channel and LeakyReLU is increasing,
-        so ``max_j LeakyReLU(BN(n_j + c))`` is ``LeakyReLU(BN(max_j n_j + c))`` where ``a >= 0``
-        and ``LeakyReLU(BN(min_j n_j + c))`` where ``a < 0``; correctly rounded floating-point
-        operations are monotone too, so the values agree to rounding of the affine step.
-        """
-        bn = self.bn
-        if bn.running_var is None or bn.running_mean is None:
-            raise So3poseError("EdgeConv: eval mode needs BatchNorm running statistics")
-        w = bn.weight if bn.weight is not None else torch.ones_like(bn.running_var)
-        b = bn.bias if bn.bias is not None else torch.zeros_like(bn.running_var)
-        scale = w / torch.sqrt(bn.running_var + bn.eps)  # (c_out,)
-        shift = b - bn.running_mean * scale
-        rising = (scale >= 0)[None, :, None]
-        low, high = torch.aminmax(nbr, dim=-1)  # one pass
-        pooled = torch.where(rising, high, low) + ctr
-        return F.leaky_relu(pooled * scale[None, :, None] + shift[None, :, None],
-                            self.negative_slope)  # fmt: skip
+        edge = gather_neighbors(torch.matmul(w_nbr, f), idx)  # (B, c_out, N, k)
+        edge = edge + torch.matmul(w_ctr, centre).unsqueeze(-1)
+        edge = F.leaky_relu(self.bn(edge), self.negative_slope)
+        return edge.amax(dim=-1)
 
 
 class PointEncoderBaseline(nn.Module):
