@@ -20,7 +20,6 @@ across).
 
 import argparse
 import collections
-import csv
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +29,7 @@ from scipy.spatial import cKDTree
 from so3pose import scoring
 from so3pose.data import bop
 from so3pose.data.bop_images import BopSplit
+from so3pose.errors import So3poseError
 from so3pose.estimator import Estimator
 from so3pose.stage2 import _stage1_centres
 
@@ -80,13 +80,11 @@ def stage1_labels(args: argparse.Namespace) -> None:
 
 def estimate_errors(args: argparse.Namespace) -> None:
     root = Path(args.dataset)
-    best: dict[tuple[int, int, int], tuple[float, np.ndarray]] = {}
-    with open(args.results, newline="") as fh:
-        for r in csv.DictReader(fh):
-            key = (int(r["scene_id"]), int(r["im_id"]), int(r["obj_id"]))
-            score = float(r["score"])
-            if key not in best or score > best[key][0]:
-                best[key] = (score, np.array([float(x) for x in r["t"].split()]) / 1000.0)
+    best: dict[tuple[int, int, int], bop.PoseEstimate] = {}
+    for est in bop.read_results_csv(args.results):  # t in metres
+        key = (est.scene_id, est.im_id, est.obj_id)
+        if key not in best or est.score > best[key].score:
+            best[key] = est
     errs: dict[int, list[tuple[float, float]]] = collections.defaultdict(list)
     missing: collections.Counter = collections.Counter()
     targets = scoring.resolve_targets(root, args.split, None)
@@ -100,7 +98,7 @@ def estimate_errors(args: argparse.Namespace) -> None:
             missing[t.obj_id] += 1
             continue
         t_gt = np.asarray(insts[0].t, np.float64)  # metres
-        d = hit[1] - t_gt
+        d = hit.t - t_gt
         ray = t_gt / np.linalg.norm(t_gt)
         errs[t.obj_id].append((float(d @ ray), float(np.linalg.norm(d - (d @ ray) * ray))))
     print(f"\nestimates of {args.results} (the top-scoring one per target)")
@@ -134,4 +132,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except So3poseError as e:
+        raise SystemExit(f"stage1_labels: error: {e}") from None
