@@ -62,6 +62,7 @@ RUNTIME = {
     "points": (["--points", "700"], 700),
     "drop_plane": (["--no-drop-plane"], False),
     "stage2": (["--no-stage2"], False),
+    "stage2_draws": (["--stage2-draws", "4"], 4),
     "max_depth": (["--max-depth", "1.5"], 1.5),
 }
 EVALUATE = RUNTIME | {

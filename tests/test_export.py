@@ -414,3 +414,17 @@ def test_export_no_stage2(stage2_checkpoint, tmp_path):
 
     written = export_run(stage2_checkpoint, tmp_path / "m.onnx", SIZE, stage2=False)
     assert written == [tmp_path / "m.onnx"] and not (tmp_path / "m.stage2.onnx").exists()
+
+
+def test_stage2_draws_reach_both_backends(stage2_checkpoint):
+    """``--stage2-draws``: set on the crop stage of either backend, the same poses from both (the
+    exported crop network takes the larger batch), a bad count a one-line error."""
+    from so3pose.runtime_onnx import load_estimator
+
+    est_t = load_estimator(stage2_checkpoint, "cpu", stage2_draws=3)
+    est_o = load_estimator(stage2_checkpoint, "cpu", "onnx", threads=1, stage2_draws=3)
+    assert est_t.stage2.draws == est_o.stage2.draws == 3
+    _same_poses(est_t, est_o)
+    assert load_estimator(stage2_checkpoint, "cpu").stage2.draws == 1
+    with pytest.raises(So3poseError, match="--stage2-draws must be >= 1"):
+        load_estimator(stage2_checkpoint, "cpu", stage2_draws=0)

@@ -167,6 +167,80 @@ def test_refine_writes_exact_votes_for_stage_1_keypoints():
     assert stage.n_crops == 2 and stage.n_skipped == 0
 
 
+def test_draws_average_the_votes_of_every_draw_against_a_brute_force_reference():
+    """``draws=3``: each sampled point's offsets are the mean over the draws of those its nearest
+    crop point gives; the reference fits each crop point's pose with scipy's Kabsch."""
+    from scipy.spatial import cKDTree
+    from scipy.spatial.transform import Rotation
+
+    from so3pose.geometry import random_rotmat
+
+    d, pts, labels = _scene()
+    rng = np.random.default_rng(4)
+    R, t = random_rotmat(rng=rng), np.array([-0.12, 0.0, 0.78])
+    kp2 = rng.normal(0, 0.05, (4, 3))
+    kp1 = np.r_[rng.normal(0, 0.05, (5, 3)), np.zeros((1, 3))]
+    kp_cam = transform_points(R, t, kp2)
+    drawn = []  # every _crop call: (centred points, pixels, colours, camera points, centre)
+
+    class Noisy(_Exact):
+        """Exact offsets plus a smooth error of up to 1 cm that depends on the point."""
+
+        def forward(self, points, normals, rgb, cls):
+            exact = points[:, None] - self.kp()[:, :, None]
+            return exact + 0.01 * torch.sin(
+                37.0 * points[:, None] + torch.arange(4.0)[:, None, None]
+            )
+
+    net = Noisy(lambda: torch.as_tensor(np.stack([kp_cam - c[4] for c in drawn])).float())
+    stage = CropStage(net, [11, 12], {11: kp2, 12: kp2}, 64, draws=3)
+    orig_crop = stage._crop
+    stage._crop = lambda *a: drawn.append(orig_crop(*a)) or drawn[-1]
+    n = len(pts)
+    outputs = {
+        "seg_logits": torch.nn.functional.one_hot(torch.as_tensor(labels), 3).T[None].float(),
+        "kp_ofst": torch.zeros(1, 5, n, 3),
+        "ctr_ofst": torch.as_tensor(pts - t)[None, None].float(),
+    }
+    batch = {
+        "depth": torch.as_tensor(d)[None].float(),
+        "K_depth": torch.as_tensor(K)[None],
+        "rgb": torch.zeros(1, 3, H, W),
+        "points": torch.as_tensor(pts)[None].float(),
+    }
+    centre_votes = np.where((labels == 2)[:, None], pts[labels == 2].mean(0), t)
+    outputs["ctr_ofst"] = torch.as_tensor(pts - centre_votes)[None, None].float()
+    out = stage.refine(batch, outputs, {1: 11, 2: 12}, 1.0, {1: kp1, 2: kp1})
+    assert len(drawn) == 6 and stage.n_crops == 2
+    sampled = batch["points"][0].double().numpy()  # as refine sees them (nearest-point ties)
+    for c, draws in ((1, drawn[:3]), (2, drawn[3:])):
+        on = np.flatnonzero(labels == c)
+        expected = np.zeros((6, len(on), 3))
+        for crop_pts, _, _, p_cam, centre in draws:
+            off = (
+                crop_pts[:, None]
+                - (kp_cam - centre)[None]
+                + 0.01 * np.sin(37.0 * crop_pts[:, None] + np.arange(4.0)[:, None])
+            )
+            votes = p_cam[:, None] - off  # (n, 4, 3) each crop point's votes for kp2
+            near = cKDTree(p_cam).query(sampled[on])[1]
+            for m, j in enumerate(near):
+                v = votes[j]
+                rot, _ = Rotation.align_vectors(v - v.mean(0), kp2 - kp2.mean(0))
+                pose_kp1 = rot.apply(kp1 - kp2.mean(0)) + v.mean(0)
+                expected[:, m] += (sampled[on][m] - pose_kp1) / 3
+        got = torch.cat([out["kp_ofst"][0][:, on], out["ctr_ofst"][0][:, on]]).double().numpy()
+        np.testing.assert_allclose(got, expected, atol=2e-5)
+    # one draw is not their mean: the test can tell the two apart
+    one = CropStage(Noisy(net.kp), [11, 12], {11: kp2, 12: kp2}, 64)
+    drawn.clear()
+    one._crop = lambda *a: drawn.append(orig_crop(*a)) or drawn[-1]
+    single = one.refine(batch, outputs, {1: 11, 2: 12}, 1.0, {1: kp1, 2: kp1})
+    assert (single["kp_ofst"] - out["kp_ofst"]).abs().max() > 1e-3
+    with pytest.raises(So3poseError, match="draws"):
+        CropStage(net, [11, 12], {11: kp2, 12: kp2}, 64, draws=0)
+
+
 def test_too_few_pixels_keep_stage_1_and_are_counted():
     d, pts, labels = _scene()
     labels = labels.copy()

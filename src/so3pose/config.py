@@ -332,6 +332,10 @@ class RuntimeOptions:
     stage2: bool = True
     """Run the stage-2 crop network of the checkpoint when it has one (``<run>/stage2.pt`` or
     ``<name>.stage2.pt``; ``so3pose.stage2``)."""
+    stage2_draws: int | None = field(default=None, metadata=cli(metavar="N"))
+    """Independent draws of each object's crop points through the stage-2 network, their votes
+    averaged (``None``: the stage's default, ``so3pose.stage2.DEFAULT_DRAWS``); more draws
+    cost proportional crop-network time."""
     max_depth: float | None = field(default=None, metadata=cli(metavar="M"))
     """Depth beyond this many metres counts as missing (the working volume: a real camera sees
     the room behind the table, which takes points from the objects); ``None``: all depth."""

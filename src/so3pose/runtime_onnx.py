@@ -274,6 +274,7 @@ def load_estimator(
     drop_plane: bool | None = None,
     stage2: bool = True,
     max_depth: float | None = None,
+    stage2_draws: int | None = None,
 ):
     """The :class:`so3pose.Estimator` of ``predict`` / ``evaluate`` for ``--backend``.
 
@@ -287,9 +288,12 @@ def load_estimator(
         drop_plane: sample off the dominant plane (``--drop-plane``; default: as the run).
         stage2: attach the run's stage-2 crop network when it has one (``--no-stage2``: no).
         max_depth: depth beyond this (metres) counts as missing (``--max-depth``; None: all).
+        stage2_draws: crop draws per object of stage 2 (``--stage2-draws``; None: the stage's
+            default, :data:`so3pose.stage2.DEFAULT_DRAWS`).
 
     Raises:
-        So3poseError: unknown backend, ``onnx`` with a CUDA device, bad files, ``n_points < 1``.
+        So3poseError: unknown backend, ``onnx`` with a CUDA device, bad files, ``n_points < 1``,
+            ``stage2_draws < 1``.
     """
     from so3pose.estimator import Estimator
 
@@ -297,6 +301,8 @@ def load_estimator(
         raise So3poseError(f"--backend {backend!r}: choose one of {list(BACKENDS)}")
     if n_points is not None and n_points < 1:
         raise So3poseError(f"--points must be >= 1, got {n_points}")
+    if stage2_draws is not None and stage2_draws < 1:
+        raise So3poseError(f"--stage2-draws must be >= 1, got {stage2_draws}")
     if backend == "torch":
         if onnx_path is not None:
             raise So3poseError("--onnx is only used with --backend onnx")
@@ -312,4 +318,6 @@ def load_estimator(
     from so3pose.data.dataset import check_max_depth
 
     est.max_depth = check_max_depth(max_depth)
+    if stage2_draws is not None and est.stage2 is not None:
+        est.stage2.draws = int(stage2_draws)
     return est

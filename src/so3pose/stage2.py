@@ -23,7 +23,9 @@ Per frame and per class ``c`` that stage 1 predicts (:meth:`CropStage.refine`):
    to a point's votes is that point's pose, which maps stage 1's keypoints to its votes for them
    (the two stages need not share keypoints); each of stage 1's sampled points of class ``c``
    takes the votes of its nearest crop point, written back as offsets (``kp_ofst``,
-   ``ctr_ofst``).
+   ``ctr_ofst``). With ``draws > 1`` steps 2-3 run on that many independent draws of the
+   object's pixels (one network pass for all) and each sampled point takes the mean of its
+   votes over the draws.
 
 Voting, fitting, ICP and the search then run unchanged (:mod:`so3pose.pose`). Objects with fewer
 than ``MIN_CROP_POINTS`` pixels keep stage 1's offsets.
@@ -45,13 +47,22 @@ from so3pose.geometry.camera import _backproject  # depth checked once per frame
 from so3pose.pose import DENSE_LABEL_DIST, group_by_class, nearest_labels, vote_centres
 from so3pose.voting import DEFAULT_BANDWIDTH
 
-__all__ = ["MIN_CROP_POINTS", "CropStage", "load_crop_stage", "save_crop_stage", "stage2_file"]
+__all__ = [
+    "DEFAULT_DRAWS",
+    "MIN_CROP_POINTS",
+    "CropStage",
+    "load_crop_stage",
+    "save_crop_stage",
+    "stage2_file",
+]
 
 MIN_CROP_POINTS = 30
 """Fewest object pixels with depth for a crop (fewer: stage 1's offsets are kept)."""
 MAX_BALL_PIXELS = 4096
 """Default of :class:`CropStage`'s ``max_pixels``: the demo's objects (0.35-0.8 m, 240x320)
 have balls of up to ~25 000 pixels, looked at on every 2nd or 3rd row and column."""
+DEFAULT_DRAWS = 1
+"""Default of :class:`CropStage`'s ``draws``."""
 KIND = "so3pose-crop-stage"
 
 
@@ -82,6 +93,9 @@ class CropStage:
             and column, :func:`pixel_stride`; ``None``: all): bounds the cost of step 1 at any
             image resolution; the crop's mean and its ``n_points`` draw come from those pixels.
         seed: seed of the crop draws (predictions are deterministic).
+        draws: independent draws of ``n_points`` from each object's pixels, each through the
+            network; a sampled point's votes are the mean of its nearest crop point's votes in
+            every draw (1: one draw, as in training).
     """
 
     def __init__(
@@ -95,7 +109,10 @@ class CropStage:
         max_link: float = DENSE_LABEL_DIST,
         max_pixels: int | None = MAX_BALL_PIXELS,
         seed: int = 0,
+        draws: int = DEFAULT_DRAWS,
     ) -> None:
+        if int(draws) < 1:
+            raise So3poseError(f"stage 2 draws must be a positive integer, got {draws}")
         self.net = net.eval()
         self.obj_ids = [int(o) for o in obj_ids]
         self.keypoints = {int(o): np.asarray(keypoints[o], np.float64) for o in self.obj_ids}
@@ -105,6 +122,7 @@ class CropStage:
         self.max_link = float(max_link)
         self.max_pixels = max_pixels
         self.seed = int(seed)
+        self.draws = int(draws)
         self.n_crops = 0
         """Objects re-predicted from a crop so far."""
         self.n_skipped = 0
@@ -235,7 +253,8 @@ class CropStage:
                     continue
                 self.n_crops += 1
                 crops.append((c, cls_to_obj[c], idx_c,
-                              self._crop(depth, K, rgb, image_scale, pix, rng)))  # fmt: skip
+                               [self._crop(depth, K, rgb, image_scale, pix, rng)
+                                for _ in range(self.draws)]))  # fmt: skip
             if crops:
                 self._write_votes(crops, depth, K, points, kp_model, kp_ofst[b], ctr_ofst[b])
         out["kp_ofst"], out["ctr_ofst"] = kp_ofst, ctr_ofst
@@ -243,29 +262,36 @@ class CropStage:
 
     def _write_votes(self, crops, depth, K, points, kp_model, kp_ofst, ctr_ofst) -> None:
         """Steps 2-3 for one frame's crops: one network pass, one normals call and one batched
-        rigid fit over all of them; writes the offsets of their sampled points in place
-        (``kp_ofst (K, N, 3)``, ``ctr_ofst (1, N, 3)``)."""
+        rigid fit over all of them (every draw of every object); writes the offsets of their
+        sampled points in place (``kp_ofst (K, N, 3)``, ``ctr_ofst (1, N, 3)``)."""
         device = _net_device(self.net)
-        sel = np.concatenate([cr[3][1] for cr in crops])
-        normals = normals_at_pixels(depth, K, sel).reshape(len(crops), self.n_points, 3)
+        draws = [d for cr in crops for d in cr[3]]  # object-major: crop j's draws are adjacent
+        sel = np.concatenate([d[1] for d in draws])
+        normals = normals_at_pixels(depth, K, sel).reshape(len(draws), self.n_points, 3)
         q, col = (
-            torch.as_tensor(np.stack([cr[3][i] for cr in crops]), dtype=torch.float32,
-                            device=device)
+            torch.as_tensor(np.stack([d[i] for d in draws]), dtype=torch.float32, device=device)
             for i in (0, 2)
         )  # fmt: skip
         nrm = torch.as_tensor(normals, dtype=torch.float32, device=device)
-        cls = torch.tensor([self.obj_ids.index(cr[1]) for cr in crops], device=device)
-        offsets = self.net(q, nrm, col, cls).double().cpu().numpy()  # (n_crops, K'+1, n, 3)
-        p_cam = np.stack([cr[3][3] for cr in crops])  # (n_crops, n, 3)
+        cls = torch.tensor([self.obj_ids.index(cr[1]) for cr in crops for _ in cr[3]],
+                           device=device)  # fmt: skip
+        offsets = self.net(q, nrm, col, cls).double().cpu().numpy()  # (n_draws, K'+1, n, 3)
+        p_cam = np.stack([d[3] for d in draws])  # (n_draws, n, 3)
         own_votes = torch.as_tensor(p_cam[:, None] - offsets).transpose(1, 2)  # (., n, K'+1, 3)
-        own_kp = torch.as_tensor(np.stack([self.keypoints[cr[1]] for cr in crops]))[:, None]
-        R, t = fit_rigid(own_kp, own_votes)  # a pose per crop point: (n_crops, n, 3, 3), (., 3)
-        for j, (c, _, idx, _) in enumerate(crops):
+        own_kp = torch.as_tensor(np.stack([self.keypoints[cr[1]] for cr in crops
+                                           for _ in cr[3]]))[:, None]  # fmt: skip
+        R, t = fit_rigid(own_kp, own_votes)  # a pose per crop point: (n_draws, n, 3, 3), (., 3)
+        first = 0
+        for c, _, idx, obj_draws in crops:
             kp1 = torch.as_tensor(np.asarray(kp_model[c], np.float64))
-            votes = (torch.einsum("nij,kj->kni", R[j], kp1) + t[j][None]).numpy()  # (K+1, n, 3)
-            _, near = cKDTree(p_cam[j]).query(points[idx])
-            new = points[idx][None] - votes[:, near]  # (K+1, M, 3) offsets of the samples
-            new_t = torch.as_tensor(new, dtype=kp_ofst.dtype, device=kp_ofst.device)
+            new = np.zeros((len(kp1), len(idx), 3))
+            for j in range(first, first + len(obj_draws)):
+                votes = (torch.einsum("nij,kj->kni", R[j], kp1) + t[j][None]).numpy()  # (K+1, n, 3)
+                _, near = cKDTree(p_cam[j]).query(points[idx])
+                new += points[idx][None] - votes[:, near]  # (K+1, M, 3) offsets of the samples
+            first += len(obj_draws)
+            new_t = torch.as_tensor(new / len(obj_draws), dtype=kp_ofst.dtype,
+                                    device=kp_ofst.device)  # fmt: skip
             kp_ofst[:, idx] = new_t[:-1]
             ctr_ofst[0, idx] = new_t[-1]
 
