@@ -213,6 +213,19 @@ def _sampling_before(depth, K, n_points, rng, image_scale):
     return pts[sel], normals[pix[sel]], scale_pixel_index(pix[sel], H, W, image_scale)
 
 
+def _edge_conv_every_edge(conv, f, idx, g=None):
+    """Reference of the optimisation: EdgeConv with BN and LeakyReLU on every edge, then the max
+    over the neighbours (the layer as written; ``EdgeConv.forward`` in eval mode pools first)."""
+    from so3pose.nn.knn import gather_neighbors
+
+    c = conv.c_in
+    w_nbr, w_ctr, centre = conv.weight[:, :c], conv.weight[:, c : 2 * c] - conv.weight[:, :c], f
+    if conv.c_center:
+        centre, w_ctr = torch.cat([f, g], 1), torch.cat([w_ctr, conv.weight[:, 2 * c :]], 1)
+    edge = gather_neighbors(w_nbr @ f, idx) + (w_ctr @ centre).unsqueeze(-1)
+    return torch.nn.functional.leaky_relu(conv.bn(edge), conv.negative_slope).amax(dim=-1)
+
+
 def _e2i_einsum(f: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     return torch.einsum("bcdn,bjdn->bcjn", f, t)  # a batch of N tiny matmuls
 
@@ -503,6 +516,35 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         (
             f"stage 2: every pixel of each object's ball -> at most {MAX_BALL_PIXELS} looked at",
             *compare(run_stage2_every_pixel, run_stage2, repeats),
+        )
+    )
+
+    from so3pose.nn.baseline import EdgeConv
+
+    def run_stage2_every_edge():
+        fast = EdgeConv.forward
+        EdgeConv.forward = _edge_conv_every_edge  # type: ignore[method-assign]
+        try:
+            return run_stage2()
+        finally:
+            EdgeConv.forward = fast  # type: ignore[method-assign]
+
+    pairs.append(
+        (
+            "stage 2: crop network's EdgeConv, BN + LeakyReLU on every edge -> pooled first",
+            *compare(run_stage2_every_edge, run_stage2, repeats),
+        )
+    )
+
+    four_draws = CropStage(stage2.net, obj_ids, stage2.keypoints, 128, draws=4)
+
+    def run_stage2_four_draws():
+        return four_draws.refine(s2_batch, s2_out, cls_to_obj, image_scale, kp_model)
+
+    pairs.append(
+        (
+            "stage 2: one crop draw per object -> four (--stage2-draws 4)",
+            *compare(run_stage2, run_stage2_four_draws, repeats),
         )
     )
 

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from so3pose.errors import So3poseError
-from so3pose.nn.knn import gather_neighbors, knn_indices
+from so3pose.nn.knn import gather_neighbors, knn_indices, max_over_neighbors
 
 
 @pytest.mark.parametrize(
@@ -61,6 +61,19 @@ def test_gather_neighbors():
     ref = torch.stack([x[b][..., idx[b]] for b in range(2)])
     assert torch.equal(g, ref)
     assert torch.equal(gather_neighbors(x, idx[:, 7:12]), ref[..., 7:12, :])  # a chunk of rows
+
+
+def test_max_over_neighbors_against_a_loop():
+    x = torch.randn(3, 7, 40, dtype=torch.float64)
+    idx = knn_indices(torch.randn(3, 40, 3), 6)
+    ref = torch.empty(3, 7, 40, dtype=torch.float64)
+    for b in range(3):
+        for i in range(40):
+            ref[b, :, i] = torch.stack([x[b, :, j] for j in idx[b, i]], -1).max(-1).values
+    assert torch.equal(max_over_neighbors(x, idx), ref)
+    assert torch.equal(max_over_neighbors(x, idx[:, 5:9]), ref[..., 5:9])  # a chunk of rows
+    with pytest.raises(So3poseError, match="idx must be"):
+        max_over_neighbors(x, idx[0])
 
 
 def test_errors():

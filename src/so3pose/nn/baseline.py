@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from so3pose.errors import So3poseError
-from so3pose.nn.knn import dilated, gather_neighbors, knn_indices
+from so3pose.nn.knn import dilated, gather_neighbors, knn_indices, max_over_neighbors
 from so3pose.nn.vn_encoder import check_dilations, check_global_pool, check_points
 
 __all__ = ["EdgeConv", "PointEncoderBaseline"]
@@ -49,9 +49,24 @@ class EdgeConv(nn.Module):
                 raise So3poseError(f"EdgeConv: expected {self.c_center} centre channels g")
             centre = torch.cat([f, g], dim=1)
             w_ctr = torch.cat([w_ctr, self.weight[:, 2 * c :]], dim=1)
+        bn = self.bn
+        if not self.training and bn.running_mean is not None and bn.running_var is not None:
+            # Running statistics: BN is y = a e + b per channel. max_j(a e_j) is a max_j e_j
+            # for a >= 0 and a min_j e_j for a < 0, exactly what max_j LeakyReLU(a e_j + b)
+            # needs (LeakyReLU increases), and the centre term is the same for every j: with a
+            # folded into the weights, the edges need one gather and one max, no other pass.
+            a = bn.running_var.add(bn.eps).rsqrt()
+            if bn.weight is not None:
+                a = a * bn.weight
+            b = -bn.running_mean * a
+            if bn.bias is not None:
+                b = b + bn.bias
+            nbr = max_over_neighbors(torch.matmul(a[:, None] * w_nbr, f), idx)
+            ctr = torch.matmul(a[:, None] * w_ctr, centre) + b[:, None]
+            return F.leaky_relu(nbr + ctr, self.negative_slope)
         edge = gather_neighbors(torch.matmul(w_nbr, f), idx)  # (B, c_out, N, k)
         edge = edge + torch.matmul(w_ctr, centre).unsqueeze(-1)
-        edge = F.leaky_relu(self.bn(edge), self.negative_slope)
+        edge = F.leaky_relu(bn(edge), self.negative_slope)
         return edge.amax(dim=-1)
 
 

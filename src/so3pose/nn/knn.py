@@ -17,7 +17,7 @@ from torch import Tensor
 
 from so3pose.errors import So3poseError
 
-__all__ = ["dilated", "gather_neighbors", "knn_indices"]
+__all__ = ["dilated", "gather_neighbors", "knn_indices", "max_over_neighbors"]
 
 
 @torch.no_grad()
@@ -116,6 +116,29 @@ def gather_neighbors(x: Tensor, idx: Tensor) -> Tensor:
     flat = x.reshape(b, -1, n)
     index = idx.reshape(b, 1, m * kk).expand(b, flat.shape[1], m * kk)  # stride-0, no copy
     return torch.gather(flat, 2, index).reshape(b, *mid, m, kk)
+
+
+def max_over_neighbors(x: Tensor, idx: Tensor) -> Tensor:
+    """``gather_neighbors(x, idx).amax(-1)`` without the ``(B, C, M, k)`` tensor's slow layout.
+
+    The features are gathered point-major, ``(B*N, C)`` rows picked with one ``index_select``,
+    and the max runs over whole rows: 2-4x faster than the gather along the last axis and a max
+    over its short trailing dimension (``benchmarks/run.py`` pair), with the same values.
+
+    Args:
+        x: ``(B, C, N)`` features with the point axis last.
+        idx: ``(B, M, k)`` indices into the N axis.
+
+    Returns:
+        ``(B, C, M)`` with ``out[b, c, i] = max_j x[b, c, idx[b, i, j]]``.
+    """
+    b, c, n = x.shape
+    if idx.dim() != 3 or idx.shape[0] != b:
+        raise So3poseError(f"max_over_neighbors: idx must be (B={b}, M, k), got {tuple(idx.shape)}")
+    m, kk = idx.shape[1], idx.shape[2]
+    rows = x.transpose(1, 2).reshape(b * n, c)
+    flat = (idx + torch.arange(b, device=idx.device).view(b, 1, 1) * n).reshape(-1)
+    return rows.index_select(0, flat).view(b, m, kk, c).amax(dim=2).transpose(1, 2)
 
 
 def dilated(idx: Tensor, k: int, dilation: int) -> Tensor:
