@@ -556,6 +556,32 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         return poses_from_outputs(kp_model=kp_model, cls_to_obj=cls_to_obj, **outs)
 
     times["end to end + stage 2"] = timed(lambda: end_to_end_stage2(model), repeats)
+    # --compile (so3pose.nn.compiled): the VN edge convolutions of both stages as fused kernels
+    from so3pose.nn.vn_encoder import VNEdgeConv
+
+    vn_layers = [m for n in (model, crop_net) for m in n.modules() if isinstance(m, VNEdgeConv)]
+
+    def with_kernels(flag: bool):
+        def run():
+            for layer in vn_layers:
+                layer.compiled_edges = flag
+            return end_to_end_stage2(model)
+
+        return run
+
+    t0 = time.perf_counter()
+    if not quick:
+        with_kernels(True)()  # compiles (untimed; Inductor's disk cache makes later runs quicker)
+        compile_s = time.perf_counter() - t0
+        times["end to end + stage 2, compiled"] = timed(with_kernels(True), repeats)
+        pairs.append(
+            (
+                f"end to end + stage 2: eager -> --compile (first call {compile_s:.0f} s)",
+                *compare(with_kernels(False), with_kernels(True), repeats),
+            )
+        )
+    for layer in vn_layers:
+        layer.compiled_edges = False  # the ONNX export below traces the eager layers
     if "onnx" in backends and DEVICE.type == "cpu":
         from so3pose.runtime_onnx import OnnxNetwork
 
@@ -754,6 +780,7 @@ LATENCY_ROWS = (
     ("end to end (torch)", "end to end, torch (no ICP)"),
     ("stage 2", "stage 2 (crop network, 5 objects)"),
     ("end to end + stage 2", "end to end + stage 2, torch"),
+    ("end to end + stage 2, compiled", "end to end + stage 2, --compile"),
     ("end to end (onnx)", "end to end, ONNX Runtime (no ICP)"),
     ("stage 2 (onnx)", "stage 2, crop network in ONNX Runtime"),
     ("end to end + stage 2 (onnx)", "end to end + stage 2, ONNX Runtime"),

@@ -63,6 +63,7 @@ RUNTIME = {
     "drop_plane": (["--no-drop-plane"], False),
     "stage2": (["--no-stage2"], False),
     "stage2_draws": (["--stage2-draws", "4"], 4),
+    "compile": (["--compile"], True),
     "max_depth": (["--max-depth", "1.5"], 1.5),
 }
 EVALUATE = RUNTIME | {

@@ -428,3 +428,21 @@ def test_stage2_draws_reach_both_backends(stage2_checkpoint):
     assert load_estimator(stage2_checkpoint, "cpu").stage2.draws == 1
     with pytest.raises(So3poseError, match="--stage2-draws must be >= 1"):
         load_estimator(stage2_checkpoint, "cpu", stage2_draws=0)
+
+
+def test_compile_switches_both_stages_and_not_onnx(stage2_checkpoint):
+    from so3pose.runtime_onnx import load_estimator
+
+    est = load_estimator(stage2_checkpoint, "cpu", compile=True)
+    switched = [m for n in (est.model, est.stage2.net) for m in n.modules()
+                if getattr(m, "compiled_edges", False)]  # fmt: skip
+    assert switched and len(switched) == len(
+        [
+            m
+            for n in (est.model, est.stage2.net)
+            for m in n.modules()
+            if hasattr(m, "compiled_edges")
+        ]
+    )
+    with pytest.raises(So3poseError, match="--compile compiles the torch network"):
+        load_estimator(stage2_checkpoint, "cpu", "onnx", compile=True)

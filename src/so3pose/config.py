@@ -336,6 +336,10 @@ class RuntimeOptions:
     """Independent draws of each object's crop points through the stage-2 network, their votes
     averaged (``None``: the stage's default, ``so3pose.stage2.DEFAULT_DRAWS``); more draws
     cost proportional crop-network time."""
+    compile: bool = False
+    """Run the VN edge convolutions as compiled kernels (``torch.compile``,
+    ``so3pose.nn.compiled``): faster frames once compiled; needs a C++ compiler, the first
+    frames pay the compilation (torch backend)."""
     max_depth: float | None = field(default=None, metadata=cli(metavar="M"))
     """Depth beyond this many metres counts as missing (the working volume: a real camera sees
     the room behind the table, which takes points from the objects); ``None``: all depth."""

@@ -154,6 +154,15 @@ class Estimator:
                 est.stage2 = load_crop_stage(extra, est.obj_ids).to(est.device)
         return est
 
+    def compile(self) -> int:
+        """Run the VN edge convolutions of both stages as compiled kernels from the next frame on
+        (``--compile``; :mod:`so3pose.nn.compiled`: needs a C++ compiler, the first frames pay
+        the compilation). Returns the number of layers switched (0 for an ONNX network)."""
+        from so3pose.nn.compiled import compile_edge_convs
+
+        nets = [self.model, getattr(self.stage2, "net", None)]
+        return sum(compile_edge_convs(n) for n in nets if isinstance(n, torch.nn.Module))
+
     def frame_batch(
         self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, with_depth: bool = False
     ) -> dict[str, Any]:

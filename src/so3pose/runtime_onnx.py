@@ -275,6 +275,7 @@ def load_estimator(
     stage2: bool = True,
     max_depth: float | None = None,
     stage2_draws: int | None = None,
+    compile: bool = False,
 ):
     """The :class:`so3pose.Estimator` of ``predict`` / ``evaluate`` for ``--backend``.
 
@@ -290,6 +291,8 @@ def load_estimator(
         max_depth: depth beyond this (metres) counts as missing (``--max-depth``; None: all).
         stage2_draws: crop draws per object of stage 2 (``--stage2-draws``; None: the stage's
             default, :data:`so3pose.stage2.DEFAULT_DRAWS`).
+        compile: run the VN edge convolutions as compiled kernels (``--compile``,
+            :meth:`so3pose.Estimator.compile`; torch backend only).
 
     Raises:
         So3poseError: unknown backend, ``onnx`` with a CUDA device, bad files, ``n_points < 1``,
@@ -303,6 +306,8 @@ def load_estimator(
         raise So3poseError(f"--points must be >= 1, got {n_points}")
     if stage2_draws is not None and stage2_draws < 1:
         raise So3poseError(f"--stage2-draws must be >= 1, got {stage2_draws}")
+    if compile and backend != "torch":
+        raise So3poseError("--compile compiles the torch network: not with --backend onnx")
     if backend == "torch":
         if onnx_path is not None:
             raise So3poseError("--onnx is only used with --backend onnx")
@@ -320,4 +325,6 @@ def load_estimator(
     est.max_depth = check_max_depth(max_depth)
     if stage2_draws is not None and est.stage2 is not None:
         est.stage2.draws = int(stage2_draws)
+    if compile:
+        est.compile()
     return est

@@ -171,7 +171,8 @@ def _build_pass(cfg: EvalConfig, outs: dict[str, "_ModeOutput"], with_depth: boo
         raise So3poseError(f"--oracle needs the visible masks: folder not found: {missing}")
     est = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx, n_points=cfg.points,
                          drop_plane=cfg.drop_plane, stage2=cfg.stage2,
-                         max_depth=cfg.max_depth, stage2_draws=cfg.stage2_draws)  # fmt: skip
+                         max_depth=cfg.max_depth, stage2_draws=cfg.stage2_draws,
+                         compile=cfg.compile)  # fmt: skip
     data = PoseDataset(
         [split],
         est.obj_ids,

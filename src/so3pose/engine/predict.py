@@ -135,7 +135,8 @@ def predict(cfg: PredictConfig) -> list[tuple[int, np.ndarray, np.ndarray, float
 
     estimator = load_estimator(cfg.run, cfg.device, cfg.backend, cfg.onnx, n_points=cfg.points,
                                drop_plane=cfg.drop_plane, stage2=cfg.stage2,
-                               max_depth=cfg.max_depth, stage2_draws=cfg.stage2_draws)  # fmt: skip
+                               max_depth=cfg.max_depth, stage2_draws=cfg.stage2_draws,
+                               compile=cfg.compile)  # fmt: skip
     poses = estimator.predict(rgb, depth, K, icp=cfg.icp, search=cfg.search)
     write_json_atomic(cfg.out, poses_to_json(poses, K, cfg))
     if cfg.overlay:

@@ -16,6 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from so3pose.errors import So3poseError
+from so3pose.nn import compiled
 from so3pose.nn.knn import dilated, gather_neighbors, knn_indices
 from so3pose.nn.vn_layers import (
     VNBatchNorm,
@@ -96,6 +97,8 @@ class VNEdgeConv(nn.Module):
         self.linear = VNLinear(c_edge, c_out)
         self.direction = VNLinear(c_edge, 1 if share_direction else c_out)
         self.bn = VNBatchNorm(c_out)
+        self.compiled_edges = False
+        """Run the eval-mode edge block as a compiled kernel (:mod:`so3pose.nn.compiled`)."""
 
     def forward(self, f: Tensor, idx: Tensor, g: Tensor | None = None) -> Tensor:
         """Edge convolution.
@@ -136,6 +139,10 @@ class VNEdgeConv(nn.Module):
 
     def _edges(self, nbr: Tensor, ctr: Tensor, idx: Tensor) -> Tensor:
         """Edge features of the points ``idx`` refers to -> pooled ``(B, c_out, 3, M)``."""
+        if self.compiled_edges and not self.bn.bn.training:
+            out = compiled.run_vn_edges(self, nbr, ctr, idx)
+            if out is not None:
+                return out
         both = gather_neighbors(nbr, idx) + ctr.unsqueeze(-1)  # (B, c_out + c_dir, 3, M, k)
         q, d = both.split([self.c_out, both.shape[1] - self.c_out], dim=1)
         return vn_bn_leaky_relu(q, d, self.bn.bn, self.negative_slope, mean_last=True)
