@@ -265,7 +265,7 @@ class CropStage:
         rigid fit over all of them (every draw of every object); writes the offsets of their
         sampled points in place (``kp_ofst (K, N, 3)``, ``ctr_ofst (1, N, 3)``)."""
         device = _net_device(self.net)
-        draws = [d for cr in crops for d in cr[3]]  # object-major: crop j's draws are adjacent
+        draws = [d for cr in crops for d in cr[3]]  # object-major: an object's draws are adjacent
         sel = np.concatenate([d[1] for d in draws])
         normals = normals_at_pixels(depth, K, sel).reshape(len(draws), self.n_points, 3)
         q, col = (
