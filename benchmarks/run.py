@@ -73,6 +73,9 @@ STAGES = (
 
 REFERENCE_POINTS = 2048
 """Points of the VN-encoder reference row: the count the latency tables used before 6d1efaa."""
+REFERENCE_CHUNK = 512
+"""Eval-mode point chunk of the VN edge convolutions before ``POINT_CHUNK`` (the reference row
+runs at it, comparable with the earlier runs)."""
 
 
 # -- timing helpers ------------------------------------------------------------------------------
@@ -226,6 +229,22 @@ def _edge_conv_every_edge(conv, f, idx, g=None):
     return torch.nn.functional.leaky_relu(conv.bn(edge), conv.negative_slope).amax(dim=-1)
 
 
+def _with_point_chunk(edge_convs, chunk, fn):
+    """``fn`` run with the eval-mode point chunk of every VN edge convolution set to ``chunk``."""
+
+    def run():
+        kept = [m.point_chunk for m in edge_convs]
+        for m in edge_convs:
+            m.point_chunk = chunk
+        try:
+            return fn()
+        finally:
+            for m, c in zip(edge_convs, kept, strict=True):
+                m.point_chunk = c
+
+    return run
+
+
 def _e2i_einsum(f: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     return torch.einsum("bcdn,bjdn->bcjn", f, t)  # a batch of N tiny matmuls
 
@@ -248,6 +267,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
     from so3pose.models import build_model
     from so3pose.nn.cnn import gather_pixels
     from so3pose.nn.knn import knn_indices
+    from so3pose.nn.vn_encoder import POINT_CHUNK, VNEdgeConv
     from so3pose.pose import keypoint_models, poses_from_outputs
 
     frame, obj_ids, keypoints, model_points = make_scene()
@@ -333,6 +353,17 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
             )
         )
         times["vn"] = timed(stage_vn, repeats)
+        edge_convs = [m for m in model.modules() if isinstance(m, VNEdgeConv)]
+        if edge_convs:
+            pairs.append(
+                (
+                    f"VN encoder: eval edge chunks of {REFERENCE_CHUNK} points -> {POINT_CHUNK} "
+                    "(kept in cache)",
+                    *compare(
+                        _with_point_chunk(edge_convs, REFERENCE_CHUNK, stage_vn), stage_vn, repeats
+                    ),
+                )
+            )
         if not quick and n_points != REFERENCE_POINTS:
             # the VN encoder at the point count of the earlier tables: how fast this machine
             # runs today, for comparing figures across runs (rows compare only within a run)
@@ -353,7 +384,10 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
             def stage_vn_reference():
                 model.encode_points(ref_pts, ref_nrm, knn_indices(ref_pts, gk))
 
-            times["vn reference"] = timed(stage_vn_reference, repeats)
+            # at the chunk of the earlier runs, so that the row stays comparable across them
+            times["vn reference"] = timed(
+                _with_point_chunk(edge_convs, REFERENCE_CHUNK, stage_vn_reference), repeats
+            )
         times["knn"] = timed(lambda: knn_indices(centred, gk), repeats)
         n_stages = len(cfg.vn_channels)
         pairs.append(
@@ -557,8 +591,6 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
 
     times["end to end + stage 2"] = timed(lambda: end_to_end_stage2(model), repeats)
     # --compile (so3pose.nn.compiled): the VN edge convolutions of both stages as fused kernels
-    from so3pose.nn.vn_encoder import VNEdgeConv
-
     vn_layers = [m for n in (model, crop_net) for m in n.modules() if isinstance(m, VNEdgeConv)]
 
     def with_kernels(flag: bool):

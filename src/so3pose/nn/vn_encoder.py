@@ -28,12 +28,16 @@ from so3pose.nn.vn_layers import (
 )
 
 __all__ = [
+    "POINT_CHUNK",
     "VNEdgeConv",
     "VNPointEncoder",
     "check_dilations",
     "check_global_pool",
     "check_points",
 ]
+
+POINT_CHUNK = 256
+"""Default eval-mode point chunk of :class:`VNEdgeConv` (points per chunk times the batch)."""
 
 
 def check_points(x: Tensor, name: str, b: int | None = None, n: int | None = None) -> None:
@@ -73,7 +77,10 @@ class VNEdgeConv(nn.Module):
         share_direction: one leaky-ReLU direction for all output channels.
         negative_slope: leak of the vector leaky ReLU.
         point_chunk: when batch norm uses running statistics (eval mode), points are processed
-            ``point_chunk // B`` (at least 32) at a time: same values, faster, less memory.
+            ``point_chunk // B`` (at least 32) at a time: same values, faster, less memory. At
+            256 the ``(B, C, 3, chunk, k)`` edge tensors of ``small`` (a few MB) stay in the
+            CPU's caches: its VN encoder runs 1.6x faster than at 512 (``benchmarks/run.py``
+            pair).
 
     The parameters are those of ``VNLinearLeakyReLU(2 c_in + c_center, c_out)`` acting on the
     concatenated edge feature: ``linear.weight`` and ``direction.weight`` have columns
@@ -87,7 +94,7 @@ class VNEdgeConv(nn.Module):
         c_center: int = 0,
         share_direction: bool = False,
         negative_slope: float = 0.2,
-        point_chunk: int = 512,
+        point_chunk: int = POINT_CHUNK,
     ) -> None:
         super().__init__()
         self.c_in, self.c_out, self.c_center = c_in, c_out, c_center
@@ -196,7 +203,7 @@ class VNPointEncoder(nn.Module):
         input_scale: float = 10.0,
         chunk_size: int = 1024,
         knn_method: str = "auto",
-        point_chunk: int = 512,
+        point_chunk: int = POINT_CHUNK,
         dilations: tuple[int, ...] | None = None,
         global_pool: str = "scene",
         region_step: int = 2,
