@@ -20,7 +20,10 @@ One command (``python benchmarks/run.py`` or ``so3pose bench``) prints, on the C
    backward, Adam) on batches of real samples of rendered frames (batch 4 for ``small``,
    2 for ``paper``), the data preparation per sample (``make_sample`` with targets), and the
    **peak resident memory** of the training process (fresh subprocess, ``ru_maxrss``).
-3. **Ratios of the other issues**, measured here with the functions of the other benchmarks:
+3. **glibc's malloc, defaults against freed memory kept** (``so3pose.malloc``, which the
+   so3pose CLI and every other child here apply): ``Estimator.predict`` of the shipped demo pair
+   on the frame above, and a ``small`` training step, in fresh processes of each kind in turn.
+4. **Ratios of the other issues**, measured here with the functions of the other benchmarks:
    ADD-S by KD-tree vs brute force (``bench_metrics``), ``so3pose`` mean shift vs scikit-learn
    on 2000 votes (``bench_voting``), and kNN / VN-encoder peak memory at 3200, 6400 and 12800
    points (``bench_knn``, one subprocess per size).
@@ -55,7 +58,7 @@ BENCH_DIR = Path(__file__).resolve().parent
 if str(BENCH_DIR) not in sys.path:
     sys.path.insert(0, str(BENCH_DIR))
 
-SECTIONS = ("latency", "train", "ratios")
+SECTIONS = ("latency", "train", "malloc", "ratios")
 BACKENDS = ("torch", "onnx")
 ONNX_PACKAGES = ("onnx", "onnxruntime")
 ONNX_INSTALL = 'pip install -e ".[export]"'
@@ -729,7 +732,54 @@ def train_child(name: str, batch_size: int, repeats: int, quick: bool) -> dict:
     }
 
 
-# -- 3. ratios of the other issues ---------------------------------------------------------------
+def malloc_child(repeats: int, quick: bool) -> dict:
+    """``Estimator.predict`` of the shipped demo pair on the benchmark frame and a ``small``
+    training step (:func:`train_child`), timed in this process (whose malloc the caller set)."""
+    from so3pose.engine.demo import shipped_checkpoint
+    from so3pose.errors import So3poseError
+    from so3pose.runtime_onnx import load_estimator
+
+    path = shipped_checkpoint()
+    if path is None:
+        raise So3poseError("the shipped demo checkpoint is not in this installation")
+    est = load_estimator(path, device="cpu")
+    frame = make_scene()[0]
+
+    def predict():
+        return est.predict(frame.rgb, frame.depth, frame.K)
+
+    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    res: dict[str, object] = {"predict": timed(predict, repeats * 2)}
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0
+    res["predict_faults"] = faults / (repeats * 2 + 1)
+    res["train"] = train_child("small", 4, repeats, quick)
+    return res
+
+
+def malloc_pairs(common: list[str]) -> list[tuple]:
+    """The section's pairs: two fresh processes of each setting, in turn."""
+    runs: dict[str, list[dict]] = {"default": [], "keep": []}
+    for _ in range(2):
+        for mode in runs:
+            runs[mode].append(child(["malloc", "-", *common, "--malloc", mode]))
+
+    def pooled(key, sub=None):
+        def take(r):
+            return r[key] if sub is None else r[key][sub]
+
+        return [{k: sum((take(r)[k] for r in runs[m]), []) for k in ("wall", "cpu")}
+                for m in ("default", "keep")]  # fmt: skip
+
+    faults = [statistics.median(r["predict_faults"] for r in runs[m]) for m in runs]
+    return [
+        (f"predict, shipped pair: glibc malloc defaults -> freed memory kept "
+         f"({faults[0]:.0f} -> {faults[1]:.0f} page faults)", *pooled("predict")),
+        ("training step, small, batch 4: glibc malloc defaults -> freed memory kept",
+         *pooled("train", "step")),
+    ]  # fmt: skip
+
+
+# -- 4. ratios of the other issues ---------------------------------------------------------------
 def ratios(quick: bool, repeats: int) -> list[tuple[str, str]]:
     """ADD-S KD-tree vs brute force, mean shift vs sklearn, kNN memory by size."""
     rows: list[tuple[str, str]] = []
@@ -849,7 +899,13 @@ def print_latency(results: list[dict]) -> None:
         gpu = "".join(f"{r['peak_gpu_mb']:>{w}.0f}" for r in results)
         print(f"{'peak CUDA memory allocated (MB)':<36}" + gpu)
     print("voting = (voting + fitting) - median fitting time, both on the same outputs.")
-    print("\n## Optimisations: before -> after, measured in this run (wall ms | CPU ms)")
+    print_pairs("\n## Optimisations: before -> after, measured in this run (wall ms | CPU ms)",
+                results)  # fmt: skip
+
+
+def print_pairs(title: str, results: list[dict]) -> None:
+    """``title``, then one line per before -> after pair of each result's ``pairs``."""
+    print(title)
     for r in results:
         for label, before, after in r["pairs"]:
             print(
@@ -943,6 +999,7 @@ def main(argv: list[str] | None = None) -> int:
         "the ONNX rows are left out, ONNX Runtime runs on the CPU here)",
     )
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
+    ap.add_argument("--malloc", default="keep", choices=("keep", "default"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     global DEVICE
@@ -954,10 +1011,15 @@ def main(argv: list[str] | None = None) -> int:
     repeats = args.repeats or (2 if args.quick else 5)
     if args.child:
         from so3pose.blas import one_blas_thread
+        from so3pose.malloc import keep_freed_memory
 
+        if args.malloc == "keep":
+            keep_freed_memory()  # as the so3pose CLI does at start
         kind, name = args.child[0], args.child[1]
         with one_blas_thread():  # as so3pose.Estimator.predict and the so3pose CLI run
-            if kind == "latency":
+            if kind == "malloc":
+                res = malloc_child(repeats, args.quick)
+            elif kind == "latency":
                 res = latency_child(name, repeats, args.quick, args.backends or ["torch"])
             elif kind == "ratios":
                 res = {"rows": ratios(args.quick, repeats)}
@@ -1003,6 +1065,11 @@ def main(argv: list[str] | None = None) -> int:
         tr = [child(["train", n, "2" if n == "paper" else "4", *common]) for n in args.models]
         raw["train"] = tr
         print_train(tr)
+    if "malloc" not in args.skip:
+        pairs = malloc_pairs(common)
+        raw["malloc"] = pairs
+        title = "glibc malloc: defaults -> freed memory kept (so3pose.malloc), fresh processes"
+        print_pairs(f"\n## {title} (wall ms | CPU ms)", [{"name": "small", "pairs": pairs}])
     if "ratios" not in args.skip:
         rows = child(["ratios", "-", *common])["rows"]
         raw["ratios"] = rows

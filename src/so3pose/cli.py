@@ -77,6 +77,10 @@ os.environ.setdefault(
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from so3pose.errors import So3poseError  # noqa: E402  (after the OpenMP setting)
+from so3pose.malloc import keep_freed_memory  # noqa: E402
+
+# Freed tensor memory stays in the process: no page faults on every allocation (so3pose.malloc).
+keep_freed_memory()
 
 COMMANDS = ("demo", "synth", "train", "predict", "evaluate", "score", "export", "bench")
 
