@@ -94,6 +94,7 @@ TRAIN2 = {
     "out": (["--out", "r"], "r"),
     "candidate": (["--candidate", "vn"], "vn"),
     "obj_ids": (["--obj-ids", "1,5"], [1, 5]),
+    "part": (["--part", "mug"], "mug"),
     "train_splits": (["--split", "train_a"], ["train_a"]),
     "val_split": (["--val-split", "val"], "val"),
     "steps": (["--steps", "7"], 7),

@@ -400,6 +400,33 @@ def test_export_writes_the_crop_network_and_onnx_runs_it(stage2_checkpoint, tmp_
         load_estimator(stage2_checkpoint, "cpu", "onnx", onnx_path=out)
 
 
+def test_a_stage_2_of_two_networks_exports_one_graph_each(stage2_checkpoint, tmp_path):
+    """A second crop network for object 3 (``--part three``): its own graph beside the main one,
+    and ONNX Runtime gives the poses torch gives."""
+    from so3pose.export import export_run
+    from so3pose.runtime_onnx import OnnxCropNetwork, load_estimator
+    from so3pose.stage2 import CropStage, CropStages, save_stage_part
+
+    kp = {3: np.random.default_rng(7).uniform(-0.05, 0.05, (9, 3))}
+    part = CropStage(_crop_net("canon", seed=5, n_classes=1), [3], kp, 128, "canon", name="three")
+    save_stage_part(stage2_checkpoint / "stage2.pt", part)
+    out = tmp_path / "model.onnx"
+    written = export_run(stage2_checkpoint, out, SIZE)
+    assert [p.name for p in written] == [
+        "model.onnx",
+        "model.stage2.onnx",
+        "model.stage2.three.onnx",
+    ]
+    meta = read_metadata(written[2])
+    assert meta["part"] == "three" and meta["obj_ids"] == [3]
+    est_t = load_estimator(stage2_checkpoint, "cpu")
+    est_o = load_estimator(stage2_checkpoint, "cpu", "onnx", onnx_path=out, threads=1)
+    assert isinstance(est_o.stage2, CropStages)
+    assert all(isinstance(p.net, OnnxCropNetwork) and p.net.net is None for p in est_o.stage2.parts)
+    _same_poses(est_t, est_o)
+    assert est_o.stage2.parts[1].n_crops > 0  # object 3 went to its own network
+
+
 def test_onnx_backend_exports_the_crop_network_on_first_use(stage2_checkpoint):
     from so3pose.runtime_onnx import OnnxCropNetwork, load_estimator
 

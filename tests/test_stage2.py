@@ -10,9 +10,11 @@ from so3pose.geometry.transforms import transform_points
 from so3pose.stage2 import (
     MIN_CROP_POINTS,
     CropStage,
+    CropStages,
     load_crop_stage,
     pixel_stride,
     save_crop_stage,
+    save_stage_part,
 )
 
 K = np.array([[300.0, 0.0, 80.0], [0.0, 300.0, 60.0], [0.0, 0.0, 1.0]])
@@ -292,3 +294,93 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
         load_crop_stage(tmp_path / "other.pt")
     with pytest.raises(So3poseError, match="not found"):
         load_crop_stage(tmp_path / "missing.pt")
+
+
+def _two_object_frame():
+    d, pts, labels = _scene()
+    n = len(pts)
+    outputs = {
+        "seg_logits": torch.nn.functional.one_hot(torch.as_tensor(labels), 3).T[None].float(),
+        "kp_ofst": torch.zeros(1, 5, n, 3),
+        "ctr_ofst": torch.as_tensor(pts - [0.0, 0.0, 0.8])[None, None].float(),
+    }
+    batch = {
+        "depth": torch.as_tensor(d)[None].float(),
+        "K_depth": torch.as_tensor(K)[None],
+        "rgb": torch.rand(1, 3, H, W, generator=torch.Generator().manual_seed(0)),
+        "points": torch.as_tensor(pts)[None].float(),
+    }
+    kp1 = np.r_[np.random.default_rng(2).normal(0, 0.03, (5, 3)), np.zeros((1, 3))]
+    return labels, batch, outputs, {1: kp1, 2: kp1}
+
+
+def _canon(n_classes, seed):
+    from so3pose.models.crop_nets import make_crop_net
+
+    torch.manual_seed(seed)
+    return make_crop_net("canon", n_classes, 4)
+
+
+def test_several_networks_each_object_to_the_one_trained_for_fewest():
+    """A network for objects 11 and 12 and one for 12 alone: 12's points take the votes the
+    second gives on its own, 11's those of the first (each run as a stage by itself)."""
+    kp2 = np.random.default_rng(3).normal(0, 0.03, (4, 3))
+    both, alone = _canon(2, 0), _canon(1, 1)
+    labels, batch, outputs, kp1 = _two_object_frame()
+    args = (batch, outputs, {1: 11, 2: 12}, 1.0, kp1)
+    ref_both = CropStage(both, [11, 12], {11: kp2, 12: kp2}, 64).refine(*args)
+    ref_alone = CropStage(alone, [12], {12: kp2}, 64).refine(*args)
+    # the one-object network first: a stage that let every network refine all its objects
+    # would have the two-object one overwrite object 12's votes after it
+    stages = CropStages([CropStage(alone, [12], {12: kp2}, 64, name="twelve"),
+                         CropStage(both, [11, 12], {11: kp2, 12: kp2}, 64)])  # fmt: skip
+    assert [set(p.served) for p in stages.parts] == [{12}, {11}] and stages.obj_ids == [11, 12]
+    out = stages.refine(*args)
+    for key in ("kp_ofst", "ctr_ofst"):
+        for cls, ref in ((1, ref_both), (2, ref_alone)):
+            on = torch.as_tensor(labels == cls)  # (one crop per network pass here, two there)
+            torch.testing.assert_close(out[key][0][:, on], ref[key][0][:, on], rtol=0, atol=1e-6)
+        assert not torch.equal(ref_both[key][0][:, labels == 2], ref_alone[key][0][:, labels == 2])
+    assert stages.n_crops == 2
+    stages.draws = 3
+    assert [p.draws for p in stages.parts] == [3, 3]
+
+
+def test_ties_go_to_the_later_network_and_names_must_differ():
+    kp = {11: np.zeros((4, 3)), 12: np.zeros((4, 3))}
+    first, second = (CropStage(_canon(2, s), [11, 12], kp, 64, name=n)
+                     for s, n in ((0, "a"), (1, "b")))  # fmt: skip
+    assert [set(p.served) for p in CropStages([first, second]).parts] == [set(), {11, 12}]
+    with pytest.raises(So3poseError, match="distinct names"):
+        CropStages([first, CropStage(_canon(2, 2), [11, 12], kp, 64, name="a")])
+
+
+def test_stage_parts_are_saved_merged_and_loaded(tmp_path):
+    kp = {o: np.random.default_rng(o).normal(size=(4, 3)) for o in (11, 12)}
+    path = tmp_path / "stage2.pt"
+    save_crop_stage(path, CropStage(_canon(2, 0), [11, 12], kp, 64, "canon"))
+    assert isinstance(load_crop_stage(path), CropStage)
+    save_stage_part(path, CropStage(_canon(1, 1), [12], {12: kp[12]}, 64, "canon", name="twelve"))
+    newer = _canon(1, 2)
+    save_stage_part(path, CropStage(newer, [12], {12: kp[12]}, 64, "canon", name="twelve"))
+    back = load_crop_stage(path, [11, 12])
+    assert isinstance(back, CropStages) and [p.name for p in back.parts] == ["main", "twelve"]
+    assert back.source == path and [set(p.served) for p in back.parts] == [{11}, {12}]
+    for a, b in zip(newer.state_dict().values(), back.parts[1].net.state_dict().values(),
+                    strict=True):  # fmt: skip
+        assert torch.equal(a, b)
+    with pytest.raises(So3poseError, match=r"trained for objects \[11, 12\], not for \[5\]"):
+        load_crop_stage(path, [5, 11])
+
+
+def test_a_stage_file_of_one_flat_network_still_loads(tmp_path):
+    """Files written before stage-2 files held parts: the network's fields at the top level."""
+    net = _canon(2, 0)
+    kp = {11: np.zeros((4, 3)), 12: np.ones((4, 3))}
+    flat = {"kind": "so3pose-crop-stage", "candidate": "canon", "net": net.state_dict(),
+            "obj_ids": [11, 12], "keypoints": {str(o): torch.as_tensor(k) for o, k in kp.items()},
+            "n_points": 64, "n_classes": 2, "n_out": 4}  # fmt: skip
+    torch.save(flat, tmp_path / "old.pt")
+    back = load_crop_stage(tmp_path / "old.pt", [11])
+    assert isinstance(back, CropStage) and back.name == "main" and back.obj_ids == [11, 12]
+    np.testing.assert_array_equal(back.keypoints[12], kp[12])

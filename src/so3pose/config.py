@@ -12,6 +12,7 @@ field, its flag and choices from ``metadata["cli"]`` (:func:`cli`).
 """
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -230,6 +231,11 @@ class CropTrainConfig:
     network), ``vn`` (VN encoder + E2I + equivariant head) or ``plain`` (not equivariant)."""
     obj_ids: list[int] | None = None
     """Objects to learn; ``None``: every object of the datasets' models_info."""
+    part: str | None = field(default=None, metadata=cli(metavar="NAME"))
+    """Train a further crop network beside the run's others, e.g. for one hard object
+    (``--obj-ids 4 --part mug``): its state goes to ``RUN/stage2-NAME/`` and ``RUN/stage2.pt``
+    holds it with the others; each object is re-predicted by the network trained for the
+    fewest objects that include it. ``None``: the run's main crop network (``RUN/stage2/``)."""
     train_splits: list[str] | None = field(
         default=None, metadata=cli(flag="--split", metavar="NAME")
     )
@@ -301,6 +307,16 @@ class CropTrainConfig:
         _require_probability(self, "rgb_dropout")
         if self.obj_ids is not None and (not self.obj_ids or min(self.obj_ids) < 1):
             raise So3poseError("--obj-ids must be positive BOP object ids")
+        if self.part is not None and (
+            not re.fullmatch(r"[a-z0-9][a-z0-9_-]{0,31}", self.part) or self.part == "main"
+        ):
+            raise So3poseError(f"--part {self.part!r}: a name of lower-case letters, digits, "
+                               "'-' and '_' (up to 32), other than 'main'")  # fmt: skip
+
+    @property
+    def part_name(self) -> str:
+        """The crop network's name in the stage-2 file (``main`` without ``--part``)."""
+        return self.part or "main"
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

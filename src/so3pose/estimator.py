@@ -160,7 +160,8 @@ class Estimator:
         the compilation). Returns the number of layers switched (0 for an ONNX network)."""
         from so3pose.nn.compiled import compile_edge_convs
 
-        nets = [self.model, getattr(self.stage2, "net", None)]
+        parts = [] if self.stage2 is None else self.stage2.parts
+        nets = [self.model, *(p.net for p in parts)]
         return sum(compile_edge_convs(n) for n in nets if isinstance(n, torch.nn.Module))
 
     def frame_batch(

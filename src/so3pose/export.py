@@ -20,8 +20,9 @@ object ids and the source checkpoint in the ONNX metadata (``so3pose`` key, JSON
 Stage 2 (:mod:`so3pose.stage2`): the crop network is a second graph, :class:`ExportedCropNetwork`
 (:meth:`so3pose.models.crop_nets._CropNet.offsets`, the kNN graph again an input; its neighbour
 gathers exported as row gathers like stage 1's), written beside the first as
-``<name>.stage2.onnx`` (:func:`stage2_onnx_path`) by :func:`export_run` when the run has a
-stage 2::
+``<name>.stage2.onnx`` (:func:`stage2_onnx_path`; a stage-2 file with several networks gives
+one graph each, ``<name>.stage2.<part>.onnx`` for the parts other than ``main``) by
+:func:`export_run` when the run has a stage 2::
 
     points   (B, N, 3)  crop points minus their mean, metres     offsets (B, K + 1, N, 3) metres
     normals  (B, N, 3)                                           (point minus keypoint)
@@ -378,10 +379,13 @@ def export_crop_onnx(
     return _trace_to_onnx(wrapper, inputs, path, names, dynamic, opset, meta)
 
 
-def stage2_onnx_path(path: str | Path) -> Path:
-    """The crop-network file beside a stage-1 export: ``<name>.onnx`` -> ``<name>.stage2.onnx``."""
+def stage2_onnx_path(path: str | Path, part: str = "main") -> Path:
+    """The crop-network file beside a stage-1 export: ``<name>.onnx`` -> ``<name>.stage2.onnx``
+    (the part ``main``, as every single-network stage 2), ``<name>.stage2.<part>.onnx`` for the
+    other parts of a :class:`so3pose.stage2.CropStages`."""
     path = Path(path)
-    return path.with_name(path.stem + ".stage2.onnx")
+    suffix = ".stage2.onnx" if part == "main" else f".stage2.{part}.onnx"
+    return path.with_name(path.stem + suffix)
 
 
 def file_sha256(path: str | Path) -> str:
@@ -440,17 +444,24 @@ def export_run(
     }
     written = [export_onnx(est.model, out, n_points or est.n_points, size, opset, meta)]  # type: ignore[arg-type]
     if est.stage2 is not None:
-        written.append(export_crop_stage(est.stage2, stage2_onnx_path(out), opset))
+        source = est.stage2.source
+        for part in est.stage2.parts:
+            path = stage2_onnx_path(out, part.name)
+            written.append(export_crop_stage(part, path, opset, source))
     return written
 
 
-def export_crop_stage(stage: Any, path: str | Path, opset: int = DEFAULT_OPSET) -> Path:
-    """Export the crop network of a :class:`so3pose.stage2.CropStage` loaded from a file, with
-    that file's path and SHA-256, candidate, object ids and points per crop as metadata."""
-    source = getattr(stage, "source", None)
+def export_crop_stage(
+    stage: Any, path: str | Path, opset: int = DEFAULT_OPSET, source: Path | None = None
+) -> Path:
+    """Export the crop network of a :class:`so3pose.stage2.CropStage` (one part of a stage-2
+    file), with that file's path and SHA-256 (``source``, default the stage's own), the part's
+    name, candidate, object ids and points per crop as metadata."""
+    source = source if source is not None else getattr(stage, "source", None)
     meta = {
         "stage2_file": str(source) if source is not None else None,
         "stage2_sha256": file_sha256(source) if source is not None else None,
+        "part": stage.name,
         "candidate": stage.candidate,
         "obj_ids": stage.obj_ids,
         "n_points": stage.n_points,

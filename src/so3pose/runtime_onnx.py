@@ -11,9 +11,10 @@ The ONNX file is either given (``so3pose export``; its image size is fixed) or, 
 temporary folder for the life of the object).
 
 A run with a stage 2 (:mod:`so3pose.stage2`) runs its crop network in ONNX Runtime too
-(:class:`OnnxCropNetwork`, in place of the torch network of the :class:`CropStage`): from
-``<name>.stage2.onnx`` beside a given ``<name>.onnx`` when that file exists (it must come from
-the run's stage-2 file: same SHA-256), else exported on first use. Cutting the crops and fitting
+(:class:`OnnxCropNetwork`, in place of the torch network of each part of the stage): from
+``<name>.stage2.onnx`` (``<name>.stage2.<part>.onnx`` for the parts other than ``main``) beside
+a given ``<name>.onnx`` when that file exists (it must come from the run's stage-2 file: same
+SHA-256), else exported on first use. Cutting the crops and fitting
 their votes stay in numpy/torch.
 
     >>> est = onnx_estimator("runs/demo")                       # doctest: +SKIP
@@ -218,17 +219,19 @@ class OnnxCropNetwork(_OnCpu):
 
 
 def _onnx_crop_stage(stage: Any, onnx_path: Path | None, threads) -> None:
-    """Swap a crop stage's torch network for :class:`OnnxCropNetwork` (see the module docs)."""
-    crop_path = None if onnx_path is None else stage2_onnx_path(onnx_path)
-    if crop_path is not None and crop_path.is_file():
-        meta = read_metadata(crop_path)
-        source = getattr(stage, "source", None)
-        if source is not None and meta.get("stage2_sha256") != file_sha256(source):
-            raise So3poseError(f"{crop_path} was not exported from {source}: re-export it with "
-                               "`so3pose export`")  # fmt: skip
-        stage.net = OnnxCropNetwork(crop_path, threads=threads)
-    else:
-        stage.net = OnnxCropNetwork(net=stage.net, threads=threads)
+    """Swap the torch network of each part of a crop stage for :class:`OnnxCropNetwork` (see
+    the module docs)."""
+    source = getattr(stage, "source", None)
+    for part in stage.parts:
+        crop_path = None if onnx_path is None else stage2_onnx_path(onnx_path, part.name)
+        if crop_path is not None and crop_path.is_file():
+            meta = read_metadata(crop_path)
+            if source is not None and meta.get("stage2_sha256") != file_sha256(source):
+                raise So3poseError(f"{crop_path} was not exported from {source}: re-export it "
+                                   "with `so3pose export`")  # fmt: skip
+            part.net = OnnxCropNetwork(crop_path, threads=threads)
+        else:
+            part.net = OnnxCropNetwork(net=part.net, threads=threads)
 
 
 def onnx_estimator(

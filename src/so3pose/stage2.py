@@ -30,6 +30,10 @@ Per frame and per class ``c`` that stage 1 predicts (:meth:`CropStage.refine`):
 Voting, fitting, ICP and the search then run unchanged (:mod:`so3pose.pose`). Objects with fewer
 than ``MIN_CROP_POINTS`` pixels keep stage 1's offsets.
 
+A stage-2 file may hold several crop networks (:class:`CropStages`: one for all objects and one
+trained for a single hard object, as the paper trains one network per object); each object is
+re-predicted by the network trained for the fewest objects that include it.
+
 Frames and units: camera frame, metres; ``x_cam = R x_obj + t``.
 """
 
@@ -50,9 +54,12 @@ from so3pose.voting import DEFAULT_BANDWIDTH
 __all__ = [
     "DEFAULT_DRAWS",
     "MIN_CROP_POINTS",
+    "MAIN_PART",
     "CropStage",
+    "CropStages",
     "load_crop_stage",
     "save_crop_stage",
+    "save_stage_part",
     "stage2_file",
 ]
 
@@ -63,6 +70,8 @@ MAX_BALL_PIXELS = 4096
 have balls of up to ~25 000 pixels, looked at on every 2nd or 3rd row and column."""
 DEFAULT_DRAWS = 1
 """Default of :class:`CropStage`'s ``draws``."""
+MAIN_PART = "main"
+"""Name of the crop network that ``so3pose train --stage 2`` trains without ``--part``."""
 KIND = "so3pose-crop-stage"
 
 
@@ -96,6 +105,11 @@ class CropStage:
         draws: independent draws of ``n_points`` from each object's pixels, each through the
             network; a sampled point's votes are the mean of its nearest crop point's votes in
             every draw (1: one draw, as in training).
+        name: the network's part name in a stage-2 file (:class:`CropStages`).
+
+    Attributes:
+        served: the objects it re-predicts (all of ``obj_ids`` unless a :class:`CropStages`
+            gives some to a network trained for fewer objects).
     """
 
     def __init__(
@@ -110,6 +124,7 @@ class CropStage:
         max_pixels: int | None = MAX_BALL_PIXELS,
         seed: int = 0,
         draws: int = DEFAULT_DRAWS,
+        name: str = MAIN_PART,
     ) -> None:
         if int(draws) < 1:
             raise So3poseError(f"stage 2 draws must be a positive integer, got {draws}")
@@ -123,6 +138,8 @@ class CropStage:
         self.max_pixels = max_pixels
         self.seed = int(seed)
         self.draws = int(draws)
+        self.name = str(name)
+        self.served = frozenset(self.obj_ids)
         self.n_crops = 0
         """Objects re-predicted from a crop so far."""
         self.n_skipped = 0
@@ -133,6 +150,11 @@ class CropStage:
     def to(self, device: torch.device) -> "CropStage":
         self.net = self.net.to(device)
         return self
+
+    @property
+    def parts(self) -> list["CropStage"]:
+        """The crop networks' stages: this one (as :attr:`CropStages.parts`)."""
+        return [self]
 
     def object_pixels(
         self,
@@ -232,7 +254,7 @@ class CropStage:
             points = batch["points"][b].cpu().numpy().astype(np.float64)
             labels = labels_all[b]
             classes = [int(c) for c in np.unique(labels)
-                       if c != 0 and cls_to_obj.get(int(c)) in self.obj_ids]  # fmt: skip
+                       if c != 0 and cls_to_obj.get(int(c)) in self.served]  # fmt: skip
             if not classes:
                 continue
             idx = [np.flatnonzero(labels == c) for c in classes]
@@ -296,6 +318,82 @@ class CropStage:
             ctr_ofst[0, idx] = new_t[-1]
 
 
+class CropStages:
+    """Several crop networks as one stage 2: each object goes to the network trained for the
+    fewest objects that include it (the later one of a tie), the others' refinements in turn.
+
+    Args:
+        parts: the networks' :class:`CropStage` (distinct ``name``); their ``served`` sets are
+            set here.
+
+    The attributes that :class:`so3pose.Estimator` and the runtimes use (``obj_ids``,
+    ``draws``, ``seed``, ``n_crops``, ``n_skipped``, ``source``, ``parts``, :meth:`to`,
+    :meth:`refine`) behave as one :class:`CropStage`'s.
+    """
+
+    def __init__(self, parts: Sequence[CropStage]) -> None:
+        self.parts = list(parts)
+        names = [p.name for p in self.parts]
+        if not self.parts or len(set(names)) != len(names):
+            raise So3poseError(f"stage 2: parts must be given, with distinct names ({names})")
+        owner: dict[int, int] = {}
+        for i, part in enumerate(self.parts):
+            for o in part.obj_ids:
+                j = owner.get(o)
+                if j is None or len(part.obj_ids) <= len(self.parts[j].obj_ids):
+                    owner[o] = i
+        for i, part in enumerate(self.parts):
+            part.served = frozenset(o for o, j in owner.items() if j == i)
+        self.obj_ids = sorted(owner)
+        self.source: Path | None = None
+
+    @property
+    def draws(self) -> int:
+        return self.parts[0].draws
+
+    @draws.setter
+    def draws(self, n: int) -> None:
+        for part in self.parts:
+            part.draws = int(n)
+
+    @property
+    def seed(self) -> int:
+        return self.parts[0].seed
+
+    @seed.setter
+    def seed(self, seed: int) -> None:
+        for part in self.parts:
+            part.seed = int(seed)
+
+    @property
+    def n_crops(self) -> int:
+        return sum(p.n_crops for p in self.parts)
+
+    @property
+    def n_skipped(self) -> int:
+        return sum(p.n_skipped for p in self.parts)
+
+    def to(self, device: torch.device) -> "CropStages":
+        for part in self.parts:
+            part.to(device)
+        return self
+
+    def refine(
+        self,
+        batch: Mapping[str, Any],
+        outputs: Mapping[str, torch.Tensor],
+        cls_to_obj: Mapping[int, int],
+        image_scale: float,
+        kp_model: Mapping[int, np.ndarray],
+    ) -> dict[str, torch.Tensor]:
+        """:meth:`CropStage.refine` of every part, each on the objects it serves."""
+        out = dict(outputs)
+        for part in self.parts:
+            if part.served:
+                out = part.refine(batch, out, cls_to_obj, image_scale, kp_model)
+        return out
+
+
 def _stage1_centres(
     points: np.ndarray, ctr_ofst: torch.Tensor, labels: np.ndarray, classes: list[int]
 ) -> np.ndarray:
@@ -331,13 +429,9 @@ def stage2_file(run: str | Path, checkpoint: Path) -> Path | None:
     return next((c for c in candidates if c.is_file()), None)
 
 
-def save_crop_stage(path: str | Path, stage: CropStage) -> None:
-    """Write a crop stage checkpoint (atomically; loads with ``weights_only=True``)."""
-    import os
-
-    path = Path(path)
-    doc = {
-        "kind": KIND,
+def _part_doc(stage: CropStage) -> dict[str, Any]:
+    return {
+        "name": stage.name,
         "candidate": stage.candidate,
         "net": stage.net.state_dict(),
         "obj_ids": stage.obj_ids,
@@ -346,20 +440,36 @@ def save_crop_stage(path: str | Path, stage: CropStage) -> None:
         "n_classes": int(getattr(stage.net, "n_classes", len(stage.obj_ids))),
         "n_out": int(getattr(stage.net, "n_out", 0)),
     }
+
+
+def save_crop_stage(path: str | Path, stage: "CropStage | CropStages") -> None:
+    """Write a stage-2 file, its crop network(s) in ``parts`` (atomically; loads with
+    ``weights_only=True``)."""
+    import os
+
+    path = Path(path)
+    doc = {"kind": KIND, "parts": [_part_doc(p) for p in stage.parts]}
     tmp = path.with_name(path.name + ".tmp")
     torch.save(doc, tmp)
     os.replace(tmp, path)
 
 
-def load_crop_stage(path: str | Path, obj_ids: Sequence[int] | None = None) -> CropStage:
-    """Load a crop stage; with ``obj_ids`` (stage 1's), check that it knows those objects.
+def save_stage_part(path: str | Path, stage: CropStage) -> None:
+    """Write ``stage`` into the stage-2 file ``path`` as its part ``stage.name``, keeping the
+    file's other parts (in place of a part of the same name; a new name is appended)."""
+    path = Path(path)
+    parts = list(_read_parts(path)) if path.exists() else []
+    names = [p.name for p in parts]
+    if stage.name in names:
+        parts[names.index(stage.name)] = stage
+    else:
+        parts.append(stage)
+    save_crop_stage(path, parts[0] if len(parts) == 1 else CropStages(parts))
 
-    Raises:
-        So3poseError: missing or foreign file, or a stage for other objects.
-    """
+
+def _read_parts(path: Path) -> list[CropStage]:
     from so3pose.models.crop_nets import make_crop_net
 
-    path = Path(path)
     if not path.is_file():
         raise So3poseError(f"stage 2 checkpoint not found: {path}")
     try:
@@ -368,17 +478,36 @@ def load_crop_stage(path: str | Path, obj_ids: Sequence[int] | None = None) -> C
         raise So3poseError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
     if not isinstance(doc, dict) or doc.get("kind") != KIND:
         raise So3poseError(f"{path}: not a so3pose stage 2 (crop network) checkpoint")
-    if obj_ids is not None and not set(int(o) for o in obj_ids) <= set(doc["obj_ids"]):
-        missing = sorted(set(int(o) for o in obj_ids) - set(doc["obj_ids"]))
-        raise So3poseError(f"{path}: stage 2 was trained for objects {doc['obj_ids']}, "
+    docs = doc["parts"] if "parts" in doc else [doc]  # one flat network: files before parts
+    parts = []
+    for d in docs:
+        net = make_crop_net(d["candidate"], int(d["n_classes"]), int(d["n_out"]))
+        try:
+            net.load_state_dict(d["net"])
+        except RuntimeError as e:
+            raise So3poseError(f"{path}: weights do not fit the {d['candidate']} network") from e
+        keypoints = {int(o): k.double().numpy() for o, k in d["keypoints"].items()}
+        name = d.get("name", MAIN_PART)
+        parts.append(CropStage(net, d["obj_ids"], keypoints, int(d["n_points"]),
+                               candidate=d["candidate"], name=name))  # fmt: skip
+    return parts
+
+
+def load_crop_stage(
+    path: str | Path, obj_ids: Sequence[int] | None = None
+) -> "CropStage | CropStages":
+    """Load a stage-2 file: a :class:`CropStage`, or :class:`CropStages` when it holds several
+    networks; with ``obj_ids`` (stage 1's), check that it knows those objects.
+
+    Raises:
+        So3poseError: missing or foreign file, or a stage for other objects.
+    """
+    path = Path(path)
+    parts = _read_parts(path)
+    stage: CropStage | CropStages = parts[0] if len(parts) == 1 else CropStages(parts)
+    if obj_ids is not None and not set(int(o) for o in obj_ids) <= set(stage.obj_ids):
+        missing = sorted(set(int(o) for o in obj_ids) - set(stage.obj_ids))
+        raise So3poseError(f"{path}: stage 2 was trained for objects {stage.obj_ids}, "
                            f"not for {missing}")  # fmt: skip
-    net = make_crop_net(doc["candidate"], int(doc["n_classes"]), int(doc["n_out"]))
-    try:
-        net.load_state_dict(doc["net"])
-    except RuntimeError as e:
-        raise So3poseError(f"{path}: weights do not fit the {doc['candidate']} network") from e
-    keypoints = {int(o): k.double().numpy() for o, k in doc["keypoints"].items()}
-    stage = CropStage(net, doc["obj_ids"], keypoints, int(doc["n_points"]),
-                      candidate=doc["candidate"])  # fmt: skip
     stage.source = path
     return stage

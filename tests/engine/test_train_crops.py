@@ -37,8 +37,10 @@ def test_stage2_writes_state_curve_and_stage_file(stage2_run):
     assert state["obj_ids"] == [1, 2, 3, 4, 5, 6]
     assert [int(r["steps"]) for r in _curve(stage2_run)] == [0, 3]  # the start and the end
     doc = torch.load(stage2_run / "stage2.pt", weights_only=True)
-    assert doc["kind"] == "so3pose-crop-stage" and doc["n_points"] == 32
-    for a, b in zip(state["net"].values(), doc["net"].values(), strict=True):
+    assert doc["kind"] == "so3pose-crop-stage" and len(doc["parts"]) == 1
+    part = doc["parts"][0]
+    assert part["name"] == "main" and part["n_points"] == 32
+    for a, b in zip(state["net"].values(), part["net"].values(), strict=True):
         assert torch.equal(a, b)
     assert not list(stage2_run.glob("*.tmp")) and (stage2_run / "stage2" / "config.json").is_file()
 
@@ -55,13 +57,13 @@ def test_estimator_attaches_the_trained_stage(stage2_run):
 def test_resume_continues_the_step_count(stage2_run, tiny_dataset, tmp_path, capsys):
     run = tmp_path / "run"
     shutil.copytree(stage2_run, run)
-    before = torch.load(run / "stage2.pt", weights_only=True)["net"]
+    before = torch.load(run / "stage2.pt", weights_only=True)["parts"][0]["net"]
     assert main(stage2_argv(tiny_dataset, run, "--steps", "5", "--resume")) == 0
     out = capsys.readouterr().out
     assert "resumed at step 3" in out and "step 5," in out
     assert torch.load(run / "stage2" / "checkpoint.pt", weights_only=True)["step"] == 5
     assert [int(r["steps"]) for r in _curve(run)] == [0, 3, 5]
-    after = torch.load(run / "stage2.pt", weights_only=True)["net"]
+    after = torch.load(run / "stage2.pt", weights_only=True)["parts"][0]["net"]
     assert any(not torch.equal(before[k], after[k]) for k in before)
     # a spent budget: nothing trained, a line says so
     assert main(stage2_argv(tiny_dataset, run, "--steps", "5", "--resume")) == 0
@@ -71,6 +73,33 @@ def test_resume_continues_the_step_count(stage2_run, tiny_dataset, tmp_path, cap
 def _no_models(tmp_path, ds):
     (tmp_path / "empty").mkdir()
     return tmp_path / "empty"
+
+
+def test_a_part_for_one_object_joins_the_stage_file(stage2_run, tiny_dataset, tmp_path):
+    """``--obj-ids 1 --part one``: a second network in its own state folder; the stage file
+    keeps the main one and gives object 1 to the new one."""
+    from so3pose.estimator import Estimator
+    from so3pose.stage2 import CropStages
+
+    run = tmp_path / "run"
+    shutil.copytree(stage2_run, run)
+    # (the tiny test split has no crop of one object alone: held out on train)
+    argv = stage2_argv(tiny_dataset, run, "--steps", "2", "--obj-ids", "1", "--part", "one",
+                       "--val-split", "train")  # fmt: skip
+    assert main(argv) == 0
+    assert (run / "stage2-one" / "checkpoint.pt").is_file() and not list(run.glob("*.tmp"))
+    est = Estimator.from_checkpoint(run, device="cpu")
+    assert isinstance(est.stage2, CropStages)
+    main_part, one = est.stage2.parts
+    assert (main_part.name, one.name, one.obj_ids) == ("main", "one", [1])
+    assert one.served == {1} and main_part.served == set(est.obj_ids) - {1}
+    state = torch.load(stage2_run / "stage2" / "checkpoint.pt", weights_only=True)
+    for a, b in zip(state["net"].values(), main_part.net.state_dict().values(), strict=True):
+        assert torch.equal(a, b)  # the main network as it was
+    # the main network trained again keeps the part
+    assert main(stage2_argv(tiny_dataset, run, "--steps", "4", "--resume")) == 0
+    assert [p.name for p in Estimator.from_checkpoint(run, device="cpu").stage2.parts] == [
+        "main", "one"]  # fmt: skip
 
 
 def _no_train_split(tmp_path, ds):
@@ -88,6 +117,8 @@ def _no_train_split(tmp_path, ds):
         (None, ["--points", "100"], "--points 100: must be at most --store 64"),
         (None, ["--model", "paper"], "--model: an option of stage 1"),
         (None, ["--rgb-dropout", "1.5"], "--rgb-dropout 1.5: a probability in [0, 1]"),
+        (None, ["--part", "main"], "--part 'main': a name of lower-case letters"),
+        (None, ["--part", "../up"], "--part '../up': a name of lower-case letters"),
     ],
 )
 def test_bad_input_is_one_line(tiny_dataset, tmp_path, capsys, make_data, extra, needle):

@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     for crop in written[1:]:
         meta = read_metadata(crop)
         print(
-            f"exported the stage-2 {meta['candidate']} crop network (dynamic crops and points) "
-            f"to {crop} ({crop.stat().st_size / 1e6:.1f} MB)"
+            f"exported the stage-2 {meta['candidate']} crop network {meta.get('part', 'main')!r} "
+            f"(objects {meta.get('obj_ids')}, dynamic crops and points) to {crop} "
+            f"({crop.stat().st_size / 1e6:.1f} MB)"
         )
     return 0

@@ -20,7 +20,7 @@ Held-out score: per crop, the main mode of each keypoint's votes ``point - offse
 to them; ADD(-S) on the model vertices against 0.1 x the diameter. Instances with fewer than 30
 segmented points have no crop and count as failures.
 
-State folder (``RUN/stage2/`` for ``so3pose train``)::
+State folder (``RUN/stage2/`` for ``so3pose train``, ``RUN/stage2-<part>/`` with ``--part``)::
 
     config.json     the resolved CropTrainConfig and the object ids
     keypoints.json  keypoint cache (so3pose.keypoints)
@@ -28,7 +28,8 @@ State folder (``RUN/stage2/`` for ``so3pose train``)::
     checkpoint.pt   the training state at the last evaluation
     curve.csv       one row per evaluation: CPU minutes, steps, loss, held-out % per object
 
-and ``RUN/stage2.pt``, the stage-2 file that :class:`so3pose.Estimator` attaches.
+and ``RUN/stage2.pt``, the stage-2 file that :class:`so3pose.Estimator` attaches: the network
+as its part ``main`` (``--part``: that name), the file's other parts kept.
 """
 
 import csv
@@ -362,13 +363,14 @@ class CropTrainer:
         atomic_torch_save(doc, self.state_path)
 
     def write_stage(self, path: str | Path) -> None:
-        """The stage-2 file (:func:`so3pose.stage2.save_crop_stage`, atomic) of the network."""
-        from so3pose.stage2 import CropStage, save_crop_stage
+        """The network as part ``cfg.part_name`` of the stage-2 file ``path``, its other parts
+        kept (:func:`so3pose.stage2.save_stage_part`, atomic)."""
+        from so3pose.stage2 import CropStage, save_stage_part
 
         was_training = self.net.training
         stage = CropStage(self.net, self.objects.ids, self.objects.keypoints, self.cfg.n_points,
-                          self.cfg.candidate)  # fmt: skip
-        save_crop_stage(path, stage)
+                          self.cfg.candidate, name=self.cfg.part_name)  # fmt: skip
+        save_stage_part(path, stage)
         self.net.train(was_training)  # CropStage put it in eval mode
 
     def checkpoint(self, stage_file: Path | None) -> None:
@@ -474,7 +476,8 @@ def _check_stage1_objects(run: Path, ids: Sequence[int]) -> None:
 
 
 def train_crops(cfg: CropTrainConfig, resume: bool = False) -> CropTrainer:
-    """``so3pose train --stage 2``: train into ``cfg.out/stage2/``, write ``cfg.out/stage2.pt``.
+    """``so3pose train --stage 2``: train into ``cfg.out/stage2/`` (``cfg.out/stage2-<part>/``
+    with ``--part``), write the network into ``cfg.out/stage2.pt``.
 
     Raises:
         So3poseError: bad input (datasets, options, a state that does not fit), one line.
@@ -485,10 +488,13 @@ def train_crops(cfg: CropTrainConfig, resume: bool = False) -> CropTrainer:
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     try:
-        trainer = CropTrainer(cfg, run / "stage2", resume=resume, stage1_run=run)
+        # a further part learns some objects; the main network must cover stage 1's
+        state = run / ("stage2" if cfg.part is None else f"stage2-{cfg.part}")
+        trainer = CropTrainer(cfg, state, resume=resume,
+                              stage1_run=run if cfg.part is None else None)  # fmt: skip
         trainer.run(stage_file=run / "stage2.pt")
-        print(f"wrote {run / 'stage2.pt'} (attached to the run's checkpoints from now on; "
-              "--no-stage2 to leave it out)", flush=True)  # fmt: skip
+        print(f"wrote {run / 'stage2.pt'} (network {cfg.part_name!r}; attached to the run's "
+              "checkpoints from now on; --no-stage2 to leave it out)", flush=True)  # fmt: skip
         return trainer
     finally:
         torch.set_num_threads(threads)
