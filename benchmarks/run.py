@@ -76,6 +76,8 @@ STAGES = (
 
 REFERENCE_POINTS = 2048
 """Points of the VN-encoder reference row: the count the latency tables used before 6d1efaa."""
+MUG = 4
+"""The demo's mug (obj_id): its own crop network in the shipped stage 2."""
 REFERENCE_CHUNK = 512
 """Eval-mode point chunk of the VN edge convolutions before ``POINT_CHUNK`` (the reference row
 runs at it, comparable with the earlier runs)."""
@@ -523,14 +525,20 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
             *compare(end_to_end_blas_every_core, lambda: end_to_end(model), repeats),
         )
     )
-    # Stage 2 (so3pose.stage2): the shipped crop network design (canon) on the frame's depth;
-    # untrained weights (the time does not depend on them), the noisy outputs' labels as stage 1's.
+    # Stage 2 (so3pose.stage2) in the shipped layout: a canon crop network for all objects and
+    # the mug's own (part 'mug'); untrained weights (the time does not depend on them), the noisy
+    # outputs' labels as stage 1's. The pairs below use one network for all objects.
     from so3pose.models.crop_nets import make_crop_net
-    from so3pose.stage2 import MAX_BALL_PIXELS, CropStage
+    from so3pose.stage2 import MAX_BALL_PIXELS, CropStage, CropStages
 
-    crop_net = make_crop_net("canon", len(obj_ids), next(iter(kp_model.values())).shape[0])
-    stage2 = CropStage(crop_net.to(DEVICE), obj_ids,
-                       {o: kp_model[c] for c, o in cls_to_obj.items()}, 128)  # fmt: skip
+    n_out = next(iter(kp_model.values())).shape[0]
+    crop_net = make_crop_net("canon", len(obj_ids), n_out).to(DEVICE)
+    mug_net = make_crop_net("canon", 1, n_out).to(DEVICE)
+    kp_obj = {o: kp_model[c] for c, o in cls_to_obj.items()}
+    mug = MUG if MUG in obj_ids else obj_ids[-1]
+    mug_part = CropStage(mug_net, [mug], {mug: kp_obj[mug]}, 128, name="mug")
+    stage2 = CropStages([CropStage(crop_net, obj_ids, kp_obj, 128), mug_part])
+    one_net = CropStage(crop_net, obj_ids, kp_obj, 128)
     s2_batch = est.frame_batch(rgb, depth, K, with_depth=True)
     n_cls = len(obj_ids) + 1
     s2_out = {
@@ -542,9 +550,18 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
     def run_stage2():
         return stage2.refine(s2_batch, s2_out, cls_to_obj, image_scale, kp_model)
 
-    times["stage 2"] = timed(run_stage2, repeats)
+    def run_stage2_one():
+        return one_net.refine(s2_batch, s2_out, cls_to_obj, image_scale, kp_model)
 
-    every_pixel = CropStage(stage2.net, obj_ids, stage2.keypoints, 128, max_pixels=None)
+    times["stage 2"] = timed(run_stage2, repeats)
+    pairs.append(
+        (
+            "stage 2: one crop network for all objects -> + the mug's own (shipped layout)",
+            *compare(run_stage2_one, run_stage2, repeats),
+        )
+    )
+
+    every_pixel = CropStage(crop_net, obj_ids, kp_obj, 128, max_pixels=None)
 
     def run_stage2_every_pixel():
         return every_pixel.refine(s2_batch, s2_out, cls_to_obj, image_scale, kp_model)
@@ -552,7 +569,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
     pairs.append(
         (
             f"stage 2: every pixel of each object's ball -> at most {MAX_BALL_PIXELS} looked at",
-            *compare(run_stage2_every_pixel, run_stage2, repeats),
+            *compare(run_stage2_every_pixel, run_stage2_one, repeats),
         )
     )
 
@@ -562,18 +579,18 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         fast = EdgeConv.forward
         EdgeConv.forward = _edge_conv_every_edge  # type: ignore[method-assign]
         try:
-            return run_stage2()
+            return run_stage2_one()
         finally:
             EdgeConv.forward = fast  # type: ignore[method-assign]
 
     pairs.append(
         (
             "stage 2: crop network's EdgeConv, BN + LeakyReLU on every edge -> pooled first",
-            *compare(run_stage2_every_edge, run_stage2, repeats),
+            *compare(run_stage2_every_edge, run_stage2_one, repeats),
         )
     )
 
-    four_draws = CropStage(stage2.net, obj_ids, stage2.keypoints, 128, draws=4)
+    four_draws = CropStage(crop_net, obj_ids, kp_obj, 128, draws=4)
 
     def run_stage2_four_draws():
         return four_draws.refine(s2_batch, s2_out, cls_to_obj, image_scale, kp_model)
@@ -581,7 +598,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
     pairs.append(
         (
             "stage 2: one crop draw per object -> four (--stage2-draws 4)",
-            *compare(run_stage2, run_stage2_four_draws, repeats),
+            *compare(run_stage2_one, run_stage2_four_draws, repeats),
         )
     )
 
@@ -594,7 +611,8 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
 
     times["end to end + stage 2"] = timed(lambda: end_to_end_stage2(model), repeats)
     # --compile (so3pose.nn.compiled): the VN edge convolutions of both stages as fused kernels
-    vn_layers = [m for n in (model, crop_net) for m in n.modules() if isinstance(m, VNEdgeConv)]
+    vn_layers = [m for n in (model, crop_net, mug_net) for m in n.modules()
+                 if isinstance(m, VNEdgeConv)]  # fmt: skip
 
     def with_kernels(flag: bool):
         def run():
@@ -629,8 +647,9 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         times["end to end (onnx)"] = timed(lambda: end_to_end(net), repeats)
         from so3pose.runtime_onnx import OnnxCropNetwork
 
-        # the same stage 2 with its crop network in ONNX Runtime (exported once, untimed)
-        stage2.net = OnnxCropNetwork(net=crop_net, threads=torch.get_num_threads())
+        # the same stage 2 with its crop networks in ONNX Runtime (exported once, untimed)
+        for part in stage2.parts:
+            part.net = OnnxCropNetwork(net=part.net, threads=torch.get_num_threads())
         run_stage2()
         times["stage 2 (onnx)"] = timed(run_stage2, repeats)
         times["end to end + stage 2 (onnx)"] = timed(lambda: end_to_end_stage2(net), repeats)
@@ -860,7 +879,7 @@ LATENCY_ROWS = (
     ("network (torch, AMP)", "network, torch eager + autocast"),
     ("network (onnx)", "network, ONNX Runtime"),
     ("end to end (torch)", "end to end, torch (no ICP)"),
-    ("stage 2", "stage 2 (crop network, 5 objects)"),
+    ("stage 2", "stage 2 (5 objects; shipped layout, + the mug's net)"),
     ("end to end + stage 2", "end to end + stage 2, torch"),
     ("end to end + stage 2, compiled", "end to end + stage 2, --compile"),
     ("end to end (onnx)", "end to end, ONNX Runtime (no ICP)"),

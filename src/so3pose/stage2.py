@@ -244,43 +244,7 @@ class CropStage:
             a copy of ``outputs`` with new ``kp_ofst`` / ``ctr_ofst`` on the points of every
             object that had a crop.
         """
-        if "depth" not in batch or "K_depth" not in batch:
-            raise So3poseError("stage 2 needs the depth image in the batch (with_depth=True)")
-        out = dict(outputs)
-        kp_ofst, ctr_ofst = outputs["kp_ofst"].clone(), outputs["ctr_ofst"].clone()
-        labels_all = outputs["seg_logits"].argmax(1).cpu().numpy()
-        rng = np.random.default_rng(self.seed)
-        for b in range(labels_all.shape[0]):
-            points = batch["points"][b].cpu().numpy().astype(np.float64)
-            labels = labels_all[b]
-            classes = [int(c) for c in np.unique(labels)
-                       if c != 0 and cls_to_obj.get(int(c)) in self.served]  # fmt: skip
-            if not classes:
-                continue
-            idx = [np.flatnonzero(labels == c) for c in classes]
-            centres = _stage1_centres(points, ctr_ofst[b], labels, classes)
-            depth = batch["depth"][b].cpu().numpy().astype(np.float64)
-            K = batch["K_depth"][b].cpu().numpy().astype(np.float64)
-            rgb = batch["rgb"][b].cpu().numpy()
-            plane = batch["plane_mask"][b].cpu().numpy() if "plane_mask" in batch else None
-            tree = cKDTree(points)
-            crops = []  # (class, object, sampled point indices, crop)
-            for c, idx_c, centre in zip(classes, idx, centres, strict=True):
-                kp = np.asarray(kp_model[c], np.float64)
-                radius = self.radius_margin * float(np.linalg.norm(kp - kp[-1], axis=1).max())
-                pix = self.object_pixels(depth, K, points, labels, c, centre, radius, tree,
-                                         self.max_pixels, plane)  # fmt: skip
-                if len(pix) < MIN_CROP_POINTS:
-                    self.n_skipped += 1
-                    continue
-                self.n_crops += 1
-                crops.append((c, cls_to_obj[c], idx_c,
-                               [self._crop(depth, K, rgb, image_scale, pix, rng)
-                                for _ in range(self.draws)]))  # fmt: skip
-            if crops:
-                self._write_votes(crops, depth, K, points, kp_model, kp_ofst[b], ctr_ofst[b])
-        out["kp_ofst"], out["ctr_ofst"] = kp_ofst, ctr_ofst
-        return out
+        return _refine(self.parts, batch, outputs, cls_to_obj, image_scale, kp_model)
 
     def _write_votes(self, crops, depth, K, points, kp_model, kp_ofst, ctr_ofst) -> None:
         """Steps 2-3 for one frame's crops: one network pass, one normals call and one batched
@@ -378,6 +342,7 @@ class CropStages:
             part.to(device)
         return self
 
+    @torch.no_grad()
     def refine(
         self,
         batch: Mapping[str, Any],
@@ -386,12 +351,61 @@ class CropStages:
         image_scale: float,
         kp_model: Mapping[int, np.ndarray],
     ) -> dict[str, torch.Tensor]:
-        """:meth:`CropStage.refine` of every part, each on the objects it serves."""
-        out = dict(outputs)
-        for part in self.parts:
-            if part.served:
-                out = part.refine(batch, out, cls_to_obj, image_scale, kp_model)
-        return out
+        """:meth:`CropStage.refine` of every part, each on the objects it serves (the frame's
+        depth, sampled points and stage 1's centres prepared once for all)."""
+        return _refine(self.parts, batch, outputs, cls_to_obj, image_scale, kp_model)
+
+
+def _refine(
+    parts: Sequence[CropStage],
+    batch: Mapping[str, Any],
+    outputs: Mapping[str, torch.Tensor],
+    cls_to_obj: Mapping[int, int],
+    image_scale: float,
+    kp_model: Mapping[int, np.ndarray],
+) -> dict[str, torch.Tensor]:
+    """:meth:`CropStage.refine` for the parts of a stage: per frame, the inputs and stage 1's
+    centres once, then each part's crops of the objects it serves (its own draws, from its own
+    seed, in class order), one network pass per part."""
+    if "depth" not in batch or "K_depth" not in batch:
+        raise So3poseError("stage 2 needs the depth image in the batch (with_depth=True)")
+    out = dict(outputs)
+    kp_ofst, ctr_ofst = outputs["kp_ofst"].clone(), outputs["ctr_ofst"].clone()
+    labels_all = outputs["seg_logits"].argmax(1).cpu().numpy()
+    for b in range(labels_all.shape[0]):
+        points = batch["points"][b].cpu().numpy().astype(np.float64)
+        labels = labels_all[b]
+        present = [int(c) for c in np.unique(labels) if c != 0]
+        served = [[c for c in present if cls_to_obj.get(c) in part.served] for part in parts]
+        classes = sorted(set().union(*served))
+        if not classes:
+            continue
+        centres = dict(zip(classes, _stage1_centres(points, ctr_ofst[b], labels, classes),
+                           strict=True))  # fmt: skip
+        depth = batch["depth"][b].cpu().numpy().astype(np.float64)
+        K = batch["K_depth"][b].cpu().numpy().astype(np.float64)
+        rgb = batch["rgb"][b].cpu().numpy()
+        plane = batch["plane_mask"][b].cpu().numpy() if "plane_mask" in batch else None
+        tree = cKDTree(points)
+        for part, part_classes in zip(parts, served, strict=True):
+            rng = np.random.default_rng(part.seed)
+            crops = []  # (class, object, sampled point indices, crop draws)
+            for c in part_classes:
+                kp = np.asarray(kp_model[c], np.float64)
+                radius = part.radius_margin * float(np.linalg.norm(kp - kp[-1], axis=1).max())
+                pix = part.object_pixels(depth, K, points, labels, c, centres[c], radius, tree,
+                                         part.max_pixels, plane)  # fmt: skip
+                if len(pix) < MIN_CROP_POINTS:
+                    part.n_skipped += 1
+                    continue
+                part.n_crops += 1
+                crops.append((c, cls_to_obj[c], np.flatnonzero(labels == c),
+                              [part._crop(depth, K, rgb, image_scale, pix, rng)
+                               for _ in range(part.draws)]))  # fmt: skip
+            if crops:
+                part._write_votes(crops, depth, K, points, kp_model, kp_ofst[b], ctr_ofst[b])
+    out["kp_ofst"], out["ctr_ofst"] = kp_ofst, ctr_ofst
+    return out
 
 
 def _stage1_centres(
