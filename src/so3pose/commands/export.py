@@ -1,7 +1,8 @@
 """``so3pose export``: a trained run's network as an ONNX file (voting and fitting not included).
 
 A run with a stage 2 (``RUN/stage2.pt`` or ``<name>.stage2.pt``) also gets its crop network,
-``<out stem>.stage2.onnx`` beside ``--out``; ``--backend onnx --onnx <out>`` runs both.
+``<out stem>.stage2.onnx`` beside ``--out`` (a further network ``--part NAME`` gets
+``<out stem>.stage2.NAME.onnx``); ``--backend onnx --onnx <out>`` runs them all.
 """
 
 import argparse
