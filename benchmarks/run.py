@@ -362,8 +362,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         if edge_convs:
             pairs.append(
                 (
-                    f"VN encoder: eval edge chunks of {REFERENCE_CHUNK} points -> {POINT_CHUNK} "
-                    "(kept in cache)",
+                    f"VN encoder: eval edge chunks of {REFERENCE_CHUNK} points -> {POINT_CHUNK}",
                     *compare(
                         _with_point_chunk(edge_convs, REFERENCE_CHUNK, stage_vn), stage_vn, repeats
                     ),

@@ -316,7 +316,7 @@ class CropTrainConfig:
     @property
     def part_name(self) -> str:
         """The crop network's name in the stage-2 file (``main`` without ``--part``)."""
-        return self.part or "main"
+        return self.part or "main"  # so3pose.stage2.MAIN_PART (that module imports torch)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

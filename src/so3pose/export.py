@@ -48,6 +48,7 @@ import torch
 from torch import Tensor, nn
 
 from so3pose.errors import So3poseError
+from so3pose.stage2 import MAIN_PART
 
 INPUT_NAMES = ("rgb", "points", "normals", "pix_idx", "knn_idx")
 OUTPUT_NAMES = ("seg_logits", "kp_ofst", "ctr_ofst")
@@ -379,12 +380,12 @@ def export_crop_onnx(
     return _trace_to_onnx(wrapper, inputs, path, names, dynamic, opset, meta)
 
 
-def stage2_onnx_path(path: str | Path, part: str = "main") -> Path:
+def stage2_onnx_path(path: str | Path, part: str = MAIN_PART) -> Path:
     """The crop-network file beside a stage-1 export: ``<name>.onnx`` -> ``<name>.stage2.onnx``
     (the part ``main``, as every single-network stage 2), ``<name>.stage2.<part>.onnx`` for the
     other parts of a :class:`so3pose.stage2.CropStages`."""
     path = Path(path)
-    suffix = ".stage2.onnx" if part == "main" else f".stage2.{part}.onnx"
+    suffix = ".stage2.onnx" if part == MAIN_PART else f".stage2.{part}.onnx"
     return path.with_name(path.stem + suffix)
 
 

@@ -282,6 +282,17 @@ class CropStage:
             ctr_ofst[0, idx] = new_t[-1]
 
 
+def _on_every_part(name: str) -> property:
+    """An integer setting of :class:`CropStages` that is each part's own: read from the first
+    part, set on all."""
+
+    def set_all(stages: "CropStages", value: int) -> None:
+        for part in stages.parts:
+            setattr(part, name, int(value))
+
+    return property(lambda stages: getattr(stages.parts[0], name), set_all)
+
+
 class CropStages:
     """Several crop networks as one stage 2: each object goes to the network trained for the
     fewest objects that include it (the later one of a tie), the others' refinements in turn.
@@ -311,23 +322,8 @@ class CropStages:
         self.obj_ids = sorted(owner)
         self.source: Path | None = None
 
-    @property
-    def draws(self) -> int:
-        return self.parts[0].draws
-
-    @draws.setter
-    def draws(self, n: int) -> None:
-        for part in self.parts:
-            part.draws = int(n)
-
-    @property
-    def seed(self) -> int:
-        return self.parts[0].seed
-
-    @seed.setter
-    def seed(self, seed: int) -> None:
-        for part in self.parts:
-            part.seed = int(seed)
+    draws = _on_every_part("draws")
+    seed = _on_every_part("seed")
 
     @property
     def n_crops(self) -> int:
@@ -478,7 +474,7 @@ def save_stage_part(path: str | Path, stage: CropStage) -> None:
         parts[names.index(stage.name)] = stage
     else:
         parts.append(stage)
-    save_crop_stage(path, parts[0] if len(parts) == 1 else CropStages(parts))
+    save_crop_stage(path, CropStages(parts))
 
 
 def _read_parts(path: Path) -> list[CropStage]:

@@ -78,9 +78,10 @@ class VNEdgeConv(nn.Module):
         negative_slope: leak of the vector leaky ReLU.
         point_chunk: when batch norm uses running statistics (eval mode), points are processed
             ``point_chunk // B`` (at least 32) at a time: same values, faster, less memory. At
-            256 the ``(B, C, 3, chunk, k)`` edge tensors of ``small`` (a few MB) stay in the
-            CPU's caches: its VN encoder runs 1.6x faster than at 512 (``benchmarks/run.py``
-            pair).
+            256 (512 before) the ``(B, C, 3, chunk, k)`` edge tensors of ``small`` are a few MB,
+            which glibc's malloc reuses instead of mapping fresh pages for each: a fresh
+            ``Estimator.predict`` of a demo frame took 91-98 ms instead of 162 ms
+            (docs/experiments.md, "Page faults").
 
     The parameters are those of ``VNLinearLeakyReLU(2 c_in + c_center, c_out)`` acting on the
     concatenated edge feature: ``linear.weight`` and ``direction.weight`` have columns
