@@ -40,6 +40,7 @@ Usage::
 """
 
 import argparse
+import contextlib
 import copy
 import json
 import os
@@ -553,6 +554,22 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         return one_net.refine(s2_batch, s2_out, cls_to_obj, image_scale, kp_model)
 
     times["stage 2"] = timed(run_stage2, repeats)
+    import so3pose.stage2 as stage2_module
+
+    def run_stage2_every_thread():
+        kept = stage2_module.one_torch_thread
+        stage2_module.one_torch_thread = contextlib.nullcontext  # the frame's threads
+        try:
+            return run_stage2()
+        finally:
+            stage2_module.one_torch_thread = kept
+
+    pairs.append(
+        (
+            "stage 2: torch on the frame's threads -> one (stage2.one_torch_thread)",
+            *compare(run_stage2_every_thread, run_stage2, repeats),
+        )
+    )
     pairs.append(
         (
             "stage 2: one crop network for all objects -> + the mug's own (shipped layout)",

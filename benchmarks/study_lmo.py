@@ -40,6 +40,12 @@ def main() -> None:
         help="clutter objects set in front of the LM-O objects in each test image (split "
         "'test_occluded'; 0-0: the plain 'test' split)",
     )
+    p.add_argument(
+        "--sensor",
+        default="gaussian",
+        choices=("gaussian", "structured-light"),
+        help="depth noise model of the renders (so3pose synth --sensor)",
+    )
     args = p.parse_args()
     try:
         occluders = tuple(int(v) for v in args.test_occluders.split("-"))
@@ -55,7 +61,7 @@ def main() -> None:
     clutter = str(ycbv) if (ycbv / "models_info.json").is_file() else None
     out = Path(args.out)
     data = out / "data"
-    common = dict(objects=str(models), distractors=clutter)
+    common = dict(objects=str(models), distractors=clutter, sensor=args.sensor)
     demo.ensure_split(data, demo.SplitSpec("train", args.train_images, demo.TRAIN_SEED, **common))
     test = "test_occluded" if occluders[1] > 0 else "test"
     occl = dict(occluders=occluders) if occluders[1] > 0 else {}

@@ -384,3 +384,46 @@ def test_a_stage_file_of_one_flat_network_still_loads(tmp_path):
     back = load_crop_stage(tmp_path / "old.pt", [11])
     assert isinstance(back, CropStage) and back.name == "main" and back.obj_ids == [11, 12]
     np.testing.assert_array_equal(back.keypoints[12], kp[12])
+
+
+def test_the_stage_runs_torch_on_one_thread_and_restores_the_count(monkeypatch):
+    """On the CPU the crop network sees one torch thread; the caller's count comes back after,
+    also when the stage raises; the votes are those of the stage run on the caller's threads."""
+    import contextlib
+
+    import so3pose.stage2 as stage2_module
+
+    seen = []
+
+    class _Counting(torch.nn.Module):
+        def __init__(self, net):
+            super().__init__()
+            self.net = net
+
+        def forward(self, *args):
+            seen.append(torch.get_num_threads())
+            return self.net(*args)
+
+    kp2 = np.random.default_rng(3).normal(0, 0.03, (4, 3))
+    labels, batch, outputs, kp1 = _two_object_frame()
+    args = (batch, outputs, {1: 11, 2: 12}, 1.0, kp1)
+    stage = CropStage(_Counting(_canon(2, 0)), [11, 12], {11: kp2, 12: kp2}, 64)
+    kept = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        out = stage.refine(*args)
+        assert seen == [1] and torch.get_num_threads() == 2
+        monkeypatch.setattr(stage2_module, "one_torch_thread", contextlib.nullcontext)
+        ref = stage.refine(*args)
+        assert seen == [1, 2]
+        for key in ("kp_ofst", "ctr_ofst"):
+            torch.testing.assert_close(out[key], ref[key], rtol=0, atol=1e-6)
+        monkeypatch.undo()
+        with pytest.raises(So3poseError, match="depth"):
+            stage.refine({k: v for k, v in batch.items() if k != "depth"}, *args[1:])
+        with pytest.raises(RuntimeError, match="inside"), stage2_module.one_torch_thread():
+            assert torch.get_num_threads() == 1
+            raise RuntimeError("inside")
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(kept)

@@ -27,6 +27,9 @@ Per frame and per class ``c`` that stage 1 predicts (:meth:`CropStage.refine`):
    object's pixels (one network pass for all) and each sampled point takes the mean of its
    votes over the draws.
 
+On the CPU the whole stage runs torch on one thread (:func:`one_torch_thread`): its tensors, a
+few crops of 128 points, are too small for a second thread to pay for its wake-ups.
+
 Voting, fitting, ICP and the search then run unchanged (:mod:`so3pose.pose`). Objects with fewer
 than ``MIN_CROP_POINTS`` pixels keep stage 1's offsets.
 
@@ -37,7 +40,8 @@ re-predicted by the network trained for the fewest objects that include it.
 Frames and units: camera frame, metres; ``x_cam = R x_obj + t``.
 """
 
-from collections.abc import Mapping, Sequence
+import contextlib
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -365,6 +369,38 @@ def _refine(
     seed, in class order), one network pass per part."""
     if "depth" not in batch or "K_depth" not in batch:
         raise So3poseError("stage 2 needs the depth image in the batch (with_depth=True)")
+    on_cpu = all(_net_device(part.net).type == "cpu" for part in parts)
+    with one_torch_thread() if on_cpu else contextlib.nullcontext():
+        return _refine_frames(parts, batch, outputs, cls_to_obj, image_scale, kp_model)
+
+
+@contextlib.contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Within the block torch runs its CPU operators on one thread; the count is restored after.
+
+    Stage 2's operators work on a few crops of 128 points, where a second thread costs more in
+    wake-ups than it takes off (the crop network on 5 crops: 13.9 ms on one thread, 16.5 on two;
+    ``benchmarks/run.py``'s pair "stage 2: torch on every thread -> one").
+    """
+    n = torch.get_num_threads()
+    if n > 1:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if n > 1:
+            torch.set_num_threads(n)
+
+
+def _refine_frames(
+    parts: Sequence[CropStage],
+    batch: Mapping[str, Any],
+    outputs: Mapping[str, torch.Tensor],
+    cls_to_obj: Mapping[int, int],
+    image_scale: float,
+    kp_model: Mapping[int, np.ndarray],
+) -> dict[str, torch.Tensor]:
+    """:func:`_refine` after its checks, in the thread setting chosen there."""
     out = dict(outputs)
     kp_ofst, ctr_ofst = outputs["kp_ofst"].clone(), outputs["ctr_ofst"].clone()
     labels_all = outputs["seg_logits"].argmax(1).cpu().numpy()

@@ -73,6 +73,9 @@ class SplitSpec:
     """``SynthConfig.appearance``: ``basic`` or ``photo``."""
     placement: str = "cluster"
     """``SynthConfig.placement``: ``cluster`` or ``desk`` (touching, some stacked)."""
+    sensor: str = "gaussian"
+    """``SynthConfig.sensor``: depth noise model with ``noise``, ``gaussian`` or
+    ``structured-light``."""
 
 
 _STAMPED_IF_CHANGED = {
@@ -80,6 +83,7 @@ _STAMPED_IF_CHANGED = {
     "occluders": (0, 0),
     "appearance": "basic",
     "placement": "cluster",
+    "sensor": "gaussian",
 }
 """SplitSpec fields added after marker version 2: stamped only when they differ from these
 defaults, so that the splits rendered before them stay valid caches."""
@@ -133,6 +137,7 @@ def ensure_split(data_dir: Path, spec: SplitSpec, progress: bool = True) -> bool
         occluders=spec.occluders,
         appearance=spec.appearance,
         placement=spec.placement,
+        sensor=spec.sensor,
     )
     synthesize(spec.objects, data_dir, cfg, distractors=spec.distractors, progress=progress)
     _write_json(marker, stamp)
