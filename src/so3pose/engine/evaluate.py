@@ -262,6 +262,7 @@ def _frame_results(cfg: EvalConfig, p: _Pass, outs, with_depth: bool):
     args = (cfg, outs, with_depth, max(1, torch.get_num_threads() // jobs))
     with ctx.Pool(jobs, initializer=_init_worker, initargs=args) as pool:
         yield from pool.imap(_worker_frame, range(n))
+        _close(pool)
 
 
 def _score_modes(cfg: EvalConfig, targets: Path | None, sym, outs: list[_ModeOutput]) -> list:
@@ -276,7 +277,16 @@ def _score_modes(cfg: EvalConfig, targets: Path | None, sym, outs: list[_ModeOut
     import multiprocessing
 
     with multiprocessing.get_context("spawn").Pool(min(cfg.jobs, len(args))) as pool:
-        return pool.starmap(scoring.score_estimates_with_errors, args)
+        scores = pool.starmap(scoring.score_estimates_with_errors, args)
+        _close(pool)
+    return scores
+
+
+def _close(pool: Any) -> None:
+    """Let a pool's workers finish and exit on their own (leaving its ``with`` block would kill
+    them, and the resource tracker then warns at exit of semaphores they had not released)."""
+    pool.close()
+    pool.join()
 
 
 def evaluate_modes(cfg: EvalConfig, modes: dict[str, dict[str, bool]]) -> dict[str, dict]:
