@@ -123,6 +123,23 @@ def test_split_marker_of_default_occlusion_is_the_one_written_before_it():
     assert tight["n_distractors"] == (2, 4) and tight["occluders"] == (1, 2)
     photo = demo._stamp(demo.SplitSpec("test", 200, seed=1, appearance="photo", placement="desk"))
     assert photo["appearance"] == "photo" and photo["placement"] == "desk"
+    sensor = demo._stamp(demo.SplitSpec("test", 200, seed=1, sensor="structured-light"))
+    assert sensor["sensor"] == "structured-light" and "sensor" not in demo._stamp(spec)
+
+
+def test_split_sensor_reaches_the_renderer(tmp_path, monkeypatch):
+    import so3pose.data.synth as synth
+
+    seen = []
+
+    def synthesize(objects, out, cfg, **kw):
+        seen.append(cfg)
+        (out / cfg.split).mkdir(parents=True)
+
+    monkeypatch.setattr(synth, "synthesize", synthesize)
+    spec = demo.SplitSpec("test", 1, seed=3, height=40, width=48, sensor="structured-light")
+    demo.ensure_split(tmp_path, spec, progress=False)
+    assert [c.sensor for c in seen] == ["structured-light"]
 
 
 def test_format_demo_table_places_numbers():
