@@ -380,7 +380,8 @@ def one_torch_thread() -> Iterator[None]:
 
     Stage 2's operators work on a few crops of 128 points, where a second thread costs more in
     wake-ups than it takes off (the crop network on 5 crops: 13.9 ms on one thread, 16.5 on two;
-    ``benchmarks/run.py``'s pair "stage 2: torch on every thread -> one").
+    the whole stage 43.9 -> 33.7 ms in ``benchmarks/run.py``'s pair "stage 2: torch on the
+    frame's threads -> one", docs/performance.md).
     """
     n = torch.get_num_threads()
     if n > 1:
