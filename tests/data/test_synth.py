@@ -321,8 +321,13 @@ def test_camera_and_structured_light_sensor(tmp_path, capsys):
                  str(tmp_path / "bad.json")]) == 2  # fmt: skip
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "missing key" in err
-    # the defaults are not stamped: splits made before the options stay valid caches
+    # the Gaussian model is not stamped: splits made with it before the option stay valid
+    # caches; the command line's default sensor (structured light) is stamped
     out2 = tmp_path / "plain"
-    assert main(["synth", "--out", str(out2), *args]) == 0
+    assert main(["synth", "--out", str(out2), *args, "--sensor", "gaussian"]) == 0
     marker = json.loads((out2 / "test" / ".synth_config.json").read_text())
     assert "sensor" not in marker and "camera" not in marker
+    out3 = tmp_path / "default"
+    assert main(["synth", "--out", str(out3), *args]) == 0
+    marker = json.loads((out3 / "test" / ".synth_config.json").read_text())
+    assert marker["sensor"] == "structured-light"

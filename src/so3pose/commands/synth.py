@@ -70,10 +70,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--sensor",
-        default="gaussian",
+        default="structured-light",
         metavar="gaussian|structured-light",
-        help="depth model of --noise: independent noise and holes, or a structured-light "
-        "sensor (projector shadows, edge losses, correlated noise, 1 mm steps)",
+        help="depth model of --noise: a structured-light sensor (projector shadows, edge "
+        "losses, correlated noise, 1 mm steps; the default) or independent noise and holes",
     )
     parser.add_argument(
         "--appearance",
