@@ -557,16 +557,16 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
     import so3pose.stage2 as stage2_module
 
     def run_stage2_every_thread():
-        kept = stage2_module.one_torch_thread
-        stage2_module.one_torch_thread = contextlib.nullcontext  # the frame's threads
+        kept = stage2_module.torch_threads
+        stage2_module.torch_threads = lambda n: contextlib.nullcontext()  # the frame's threads
         try:
             return run_stage2()
         finally:
-            stage2_module.one_torch_thread = kept
+            stage2_module.torch_threads = kept
 
     pairs.append(
         (
-            "stage 2: torch on the frame's threads -> one (stage2.one_torch_thread)",
+            "stage 2: torch on the frame's threads -> one (blas.torch_threads)",
             *compare(run_stage2_every_thread, run_stage2, repeats),
         )
     )

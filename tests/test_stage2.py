@@ -392,6 +392,7 @@ def test_the_stage_runs_torch_on_one_thread_and_restores_the_count(monkeypatch):
     import contextlib
 
     import so3pose.stage2 as stage2_module
+    from so3pose.blas import torch_threads
 
     seen = []
 
@@ -413,7 +414,7 @@ def test_the_stage_runs_torch_on_one_thread_and_restores_the_count(monkeypatch):
     try:
         out = stage.refine(*args)
         assert seen == [1] and torch.get_num_threads() == 2
-        monkeypatch.setattr(stage2_module, "one_torch_thread", contextlib.nullcontext)
+        monkeypatch.setattr(stage2_module, "torch_threads", lambda n: contextlib.nullcontext())
         ref = stage.refine(*args)
         assert seen == [1, 2]
         for key in ("kp_ofst", "ctr_ofst"):
@@ -421,7 +422,7 @@ def test_the_stage_runs_torch_on_one_thread_and_restores_the_count(monkeypatch):
         monkeypatch.undo()
         with pytest.raises(So3poseError, match="depth"):
             stage.refine({k: v for k, v in batch.items() if k != "depth"}, *args[1:])
-        with pytest.raises(RuntimeError, match="inside"), stage2_module.one_torch_thread():
+        with pytest.raises(RuntimeError, match="inside"), torch_threads(1):
             assert torch.get_num_threads() == 1
             raise RuntimeError("inside")
         assert torch.get_num_threads() == 2

@@ -16,7 +16,7 @@ get the same.
 import contextlib
 from collections.abc import Iterator
 
-__all__ = ["one_blas_thread"]
+__all__ = ["one_blas_thread", "torch_threads"]
 
 _controller = None
 
@@ -37,3 +37,19 @@ def one_blas_thread() -> Iterator[None]:
         _controller = ThreadpoolController()
     with _controller.limit(limits=1, user_api="blas"):
         yield
+
+
+@contextlib.contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Within the block torch runs its CPU operators on ``n`` threads; the caller's count comes
+    back after, also when the block raises (nothing is changed when it is ``n`` already)."""
+    import torch
+
+    kept = torch.get_num_threads()
+    if kept != n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if kept != n:
+            torch.set_num_threads(kept)

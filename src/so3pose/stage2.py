@@ -27,8 +27,10 @@ Per frame and per class ``c`` that stage 1 predicts (:meth:`CropStage.refine`):
    object's pixels (one network pass for all) and each sampled point takes the mean of its
    votes over the draws.
 
-On the CPU the whole stage runs torch on one thread (:func:`one_torch_thread`): its tensors, a
-few crops of 128 points, are too small for a second thread to pay for its wake-ups.
+On the CPU the whole stage runs torch on one thread (:func:`so3pose.blas.torch_threads`): its
+tensors, a few crops of 128 points, are too small for a second thread to pay for its wake-ups
+(the crop network on 5 crops: 13.9 ms on one thread, 16.5 on two; the whole stage 43.9 -> 33.7
+ms in ``benchmarks/run.py``'s pair "stage 2: torch on the frame's threads -> one").
 
 Voting, fitting, ICP and the search then run unchanged (:mod:`so3pose.pose`). Objects with fewer
 than ``MIN_CROP_POINTS`` pixels keep stage 1's offsets.
@@ -41,7 +43,7 @@ Frames and units: camera frame, metres; ``x_cam = R x_obj + t``.
 """
 
 import contextlib
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +51,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from so3pose.blas import torch_threads
 from so3pose.errors import So3poseError
 from so3pose.geometry import fit_rigid, normals_at_pixels, project_points
 from so3pose.geometry.camera import _backproject  # depth checked once per frame by the caller
@@ -369,74 +372,44 @@ def _refine(
     seed, in class order), one network pass per part."""
     if "depth" not in batch or "K_depth" not in batch:
         raise So3poseError("stage 2 needs the depth image in the batch (with_depth=True)")
-    on_cpu = all(_net_device(part.net).type == "cpu" for part in parts)
-    with one_torch_thread() if on_cpu else contextlib.nullcontext():
-        return _refine_frames(parts, batch, outputs, cls_to_obj, image_scale, kp_model)
-
-
-@contextlib.contextmanager
-def one_torch_thread() -> Iterator[None]:
-    """Within the block torch runs its CPU operators on one thread; the count is restored after.
-
-    Stage 2's operators work on a few crops of 128 points, where a second thread costs more in
-    wake-ups than it takes off (the crop network on 5 crops: 13.9 ms on one thread, 16.5 on two;
-    the whole stage 43.9 -> 33.7 ms in ``benchmarks/run.py``'s pair "stage 2: torch on the
-    frame's threads -> one", docs/performance.md).
-    """
-    n = torch.get_num_threads()
-    if n > 1:
-        torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        if n > 1:
-            torch.set_num_threads(n)
-
-
-def _refine_frames(
-    parts: Sequence[CropStage],
-    batch: Mapping[str, Any],
-    outputs: Mapping[str, torch.Tensor],
-    cls_to_obj: Mapping[int, int],
-    image_scale: float,
-    kp_model: Mapping[int, np.ndarray],
-) -> dict[str, torch.Tensor]:
-    """:func:`_refine` after its checks, in the thread setting chosen there."""
     out = dict(outputs)
     kp_ofst, ctr_ofst = outputs["kp_ofst"].clone(), outputs["ctr_ofst"].clone()
     labels_all = outputs["seg_logits"].argmax(1).cpu().numpy()
-    for b in range(labels_all.shape[0]):
-        points = batch["points"][b].cpu().numpy().astype(np.float64)
-        labels = labels_all[b]
-        present = [int(c) for c in np.unique(labels) if c != 0]
-        served = [[c for c in present if cls_to_obj.get(c) in part.served] for part in parts]
-        classes = sorted(set().union(*served))
-        if not classes:
-            continue
-        centres = dict(zip(classes, _stage1_centres(points, ctr_ofst[b], labels, classes),
-                           strict=True))  # fmt: skip
-        depth = batch["depth"][b].cpu().numpy().astype(np.float64)
-        K = batch["K_depth"][b].cpu().numpy().astype(np.float64)
-        rgb = batch["rgb"][b].cpu().numpy()
-        plane = batch["plane_mask"][b].cpu().numpy() if "plane_mask" in batch else None
-        tree = cKDTree(points)
-        for part, part_classes in zip(parts, served, strict=True):
-            rng = np.random.default_rng(part.seed)
-            crops = []  # (class, object, sampled point indices, crop draws)
-            for c in part_classes:
-                kp = np.asarray(kp_model[c], np.float64)
-                radius = part.radius_margin * float(np.linalg.norm(kp - kp[-1], axis=1).max())
-                pix = part.object_pixels(depth, K, points, labels, c, centres[c], radius, tree,
-                                         part.max_pixels, plane)  # fmt: skip
-                if len(pix) < MIN_CROP_POINTS:
-                    part.n_skipped += 1
-                    continue
-                part.n_crops += 1
-                crops.append((c, cls_to_obj[c], np.flatnonzero(labels == c),
-                              [part._crop(depth, K, rgb, image_scale, pix, rng)
-                               for _ in range(part.draws)]))  # fmt: skip
-            if crops:
-                part._write_votes(crops, depth, K, points, kp_model, kp_ofst[b], ctr_ofst[b])
+    # few crops of 128 points: a second torch thread costs more in wake-ups than it saves
+    on_cpu = all(_net_device(part.net).type == "cpu" for part in parts)
+    with torch_threads(1) if on_cpu else contextlib.nullcontext():
+        for b in range(labels_all.shape[0]):
+            points = batch["points"][b].cpu().numpy().astype(np.float64)
+            labels = labels_all[b]
+            present = [int(c) for c in np.unique(labels) if c != 0]
+            served = [[c for c in present if cls_to_obj.get(c) in part.served] for part in parts]
+            classes = sorted(set().union(*served))
+            if not classes:
+                continue
+            centres = dict(zip(classes, _stage1_centres(points, ctr_ofst[b], labels, classes),
+                               strict=True))  # fmt: skip
+            depth = batch["depth"][b].cpu().numpy().astype(np.float64)
+            K = batch["K_depth"][b].cpu().numpy().astype(np.float64)
+            rgb = batch["rgb"][b].cpu().numpy()
+            plane = batch["plane_mask"][b].cpu().numpy() if "plane_mask" in batch else None
+            tree = cKDTree(points)
+            for part, part_classes in zip(parts, served, strict=True):
+                rng = np.random.default_rng(part.seed)
+                crops = []  # (class, object, sampled point indices, crop draws)
+                for c in part_classes:
+                    kp = np.asarray(kp_model[c], np.float64)
+                    radius = part.radius_margin * float(np.linalg.norm(kp - kp[-1], axis=1).max())
+                    pix = part.object_pixels(depth, K, points, labels, c, centres[c], radius, tree,
+                                             part.max_pixels, plane)  # fmt: skip
+                    if len(pix) < MIN_CROP_POINTS:
+                        part.n_skipped += 1
+                        continue
+                    part.n_crops += 1
+                    crops.append((c, cls_to_obj[c], np.flatnonzero(labels == c),
+                                  [part._crop(depth, K, rgb, image_scale, pix, rng)
+                                   for _ in range(part.draws)]))  # fmt: skip
+                if crops:
+                    part._write_votes(crops, depth, K, points, kp_model, kp_ofst[b], ctr_ofst[b])
     out["kp_ofst"], out["ctr_ofst"] = kp_ofst, ctr_ofst
     return out
 

@@ -99,19 +99,14 @@ def _model_to_evaluate(args: argparse.Namespace, data_dir: Path, out: Path) -> t
         demo.ensure_split(data_dir, spec)
         name = f"small_{args.train_minutes:g}min"
         run_dir = out / "runs" / name
-        import torch
-
+        from so3pose.blas import torch_threads
         from so3pose.cli import default_threads
 
         threads = args.threads or default_threads()
         print(f"training 'small' from scratch for {args.train_minutes:g} min in {run_dir} "
               f"({threads} torch thread{'s' if threads > 1 else ''})")  # fmt: skip
-        evaluation_threads = torch.get_num_threads()  # as run() set it
-        torch.set_num_threads(threads)
-        try:
+        with torch_threads(threads):  # evaluation's count, as run() set it, comes back after
             demo.train_demo_model(data_dir, run_dir, args.train_minutes, device=args.device)
-        finally:
-            torch.set_num_threads(evaluation_threads)
         return run_dir, name
     if args.checkpoint is not None:
         path = Path(args.checkpoint)

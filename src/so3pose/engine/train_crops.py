@@ -44,6 +44,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from so3pose.blas import torch_threads
 from so3pose.config import CropTrainConfig
 from so3pose.data.crop_cache import CropSet, build_crop_cache, cache_name, offset_targets
 from so3pose.engine.logging_utils import write_json_atomic
@@ -485,9 +486,7 @@ def train_crops(cfg: CropTrainConfig, resume: bool = False) -> CropTrainer:
     run = Path(cfg.out)
     if run.exists() and not run.is_dir():
         raise So3poseError(f"--out {run}: exists and is not a folder")
-    threads = torch.get_num_threads()
-    torch.set_num_threads(cfg.threads)
-    try:
+    with torch_threads(cfg.threads):
         # a further part learns some objects; the main network must cover stage 1's
         state = run / ("stage2" if cfg.part is None else f"stage2-{cfg.part}")
         trainer = CropTrainer(cfg, state, resume=resume,
@@ -496,5 +495,3 @@ def train_crops(cfg: CropTrainConfig, resume: bool = False) -> CropTrainer:
         print(f"wrote {run / 'stage2.pt'} (network {cfg.part_name!r}; attached to the run's "
               "checkpoints from now on; --no-stage2 to leave it out)", flush=True)  # fmt: skip
         return trainer
-    finally:
-        torch.set_num_threads(threads)
