@@ -125,9 +125,11 @@ def test_split_marker_of_default_occlusion_is_the_one_written_before_it():
     assert photo["appearance"] == "photo" and photo["placement"] == "desk"
     sensor = demo._stamp(demo.SplitSpec("test", 200, seed=1, sensor="structured-light"))
     assert sensor["sensor"] == "structured-light" and "sensor" not in demo._stamp(spec)
+    high = demo._stamp(demo.SplitSpec("test", 200, seed=1, elevation=(5.0, 90.0)))
+    assert high["elevation"] == (5.0, 90.0) and "elevation" not in demo._stamp(spec)
 
 
-def test_split_sensor_reaches_the_renderer(tmp_path, monkeypatch):
+def test_split_sensor_and_elevation_reach_the_renderer(tmp_path, monkeypatch):
     import so3pose.data.synth as synth
 
     seen = []
@@ -137,9 +139,11 @@ def test_split_sensor_reaches_the_renderer(tmp_path, monkeypatch):
         (out / cfg.split).mkdir(parents=True)
 
     monkeypatch.setattr(synth, "synthesize", synthesize)
-    spec = demo.SplitSpec("test", 1, seed=3, height=40, width=48, sensor="structured-light")
+    spec = demo.SplitSpec(
+        "test", 1, seed=3, height=40, width=48, sensor="structured-light", elevation=(5, 90)
+    )
     demo.ensure_split(tmp_path, spec, progress=False)
-    assert [c.sensor for c in seen] == ["structured-light"]
+    assert [(c.sensor, c.elevation) for c in seen] == [("structured-light", (5, 90))]
 
 
 def test_format_demo_table_places_numbers():

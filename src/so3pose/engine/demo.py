@@ -76,6 +76,8 @@ class SplitSpec:
     sensor: str = "gaussian"
     """``SynthConfig.sensor``: depth noise model with ``noise``, ``gaussian`` or
     ``structured-light``."""
+    elevation: tuple[float, float] = (20.0, 80.0)
+    """``SynthConfig.elevation``: the camera's elevation above the table, degrees."""
 
 
 _STAMPED_IF_CHANGED = {
@@ -84,6 +86,7 @@ _STAMPED_IF_CHANGED = {
     "appearance": "basic",
     "placement": "cluster",
     "sensor": "gaussian",
+    "elevation": (20.0, 80.0),
 }
 """SplitSpec fields added after marker version 2: stamped only when they differ from these
 defaults, so that the splits rendered before them stay valid caches."""
@@ -138,6 +141,7 @@ def ensure_split(data_dir: Path, spec: SplitSpec, progress: bool = True) -> bool
         appearance=spec.appearance,
         placement=spec.placement,
         sensor=spec.sensor,
+        elevation=spec.elevation,
     )
     synthesize(spec.objects, data_dir, cfg, distractors=spec.distractors, progress=progress)
     _write_json(marker, stamp)
