@@ -108,7 +108,6 @@ TRAIN2 = {
     "eval_every": (["--eval-every", "2.5"], 2.5),
     "eval_stride": (["--eval-stride", "1"], 1),
     "rgb_dropout": (["--rgb-dropout", "0.3"], 0.3),
-    "foreign_patches": (["--foreign-patches", "0.5"], 0.5),
     "threads": (["--threads", "2"], 2),
     "seed": (["--seed", "3"], 3),
 }

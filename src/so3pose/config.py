@@ -273,12 +273,6 @@ class CropTrainConfig:
     """Probability that a training crop's colours are replaced by flat grey (its own random
     stream: 0 changes no other draw), so that the crop network reads the rotation from the
     geometry alone when colour is missing or misleading (meshes without texture)."""
-    foreign_patches: float = field(default=0.0, metadata=cli(metavar="P"))
-    """Probability that a training crop gets a foreign surface patch (10-40 % of its points: a
-    piece of another crop, turned at random, set against its rim; outside the true mask) so
-    that the crop's own points learn to vote right beside surfaces unlike any in training,
-    such as an underside that no training view showed (``so3pose.data.crop_patches``; its own
-    random stream: 0 changes no other draw)."""
     threads: int = 1
     """torch CPU threads (the budget counts the CPU time of all of them)."""
     seed: int = 0
@@ -311,7 +305,6 @@ class CropTrainConfig:
         if self.seg_noise < 0:
             raise So3poseError("--seg-noise must be >= 0")
         _require_probability(self, "rgb_dropout")
-        _require_probability(self, "foreign_patches")
         if self.obj_ids is not None and (not self.obj_ids or min(self.obj_ids) < 1):
             raise So3poseError("--obj-ids must be positive BOP object ids")
         if self.part is not None and (

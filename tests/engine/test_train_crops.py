@@ -192,26 +192,3 @@ def test_rgb_dropout_zero_changes_no_draw(tiny_dataset, tmp_path):
     assert all(torch.equal(base[k], nets["0"]["net"][k]) for k in base)
     assert any(not torch.equal(base[k], nets["1"]["net"][k]) for k in base)
     assert "drop_gen" in nets["1"]
-
-
-def test_foreign_patches_zero_changes_no_draw(tiny_dataset, tmp_path):
-    """``--foreign-patches 0`` trains the very weights of the default; 1 trains others, and
-    ``--resume`` gets its random stream back."""
-    nets = {}
-    for p in ("0", "1"):
-        run = tmp_path / p
-        assert main(stage2_argv(tiny_dataset, run, "--steps", "2", "--foreign-patches", p)) == 0
-        nets[p] = torch.load(run / "stage2" / "checkpoint.pt", weights_only=True)
-    default = tmp_path / "default"
-    assert main(stage2_argv(tiny_dataset, default, "--steps", "2")) == 0
-    base = torch.load(default / "stage2" / "checkpoint.pt", weights_only=True)["net"]
-    assert all(torch.equal(base[k], nets["0"]["net"][k]) for k in base)
-    assert any(not torch.equal(base[k], nets["1"]["net"][k]) for k in base)
-    assert not torch.equal(nets["1"]["patch_gen"], nets["0"]["patch_gen"])
-
-
-def test_foreign_patches_must_be_a_probability(tiny_dataset, tmp_path, capsys):
-    argv = stage2_argv(tiny_dataset, tmp_path / "r", "--steps", "1", "--foreign-patches", "1.5")
-    assert main(argv) == 2
-    assert "--foreign-patches" in capsys.readouterr().err.strip().splitlines()[-1]
-    assert not (tmp_path / "r").exists()

@@ -47,7 +47,6 @@ from torch import Tensor, nn
 from so3pose.blas import torch_threads
 from so3pose.config import CropTrainConfig
 from so3pose.data.crop_cache import CropSet, build_crop_cache, cache_name, offset_targets
-from so3pose.data.crop_patches import attach_foreign_patches
 from so3pose.engine.logging_utils import write_json_atomic
 from so3pose.errors import So3poseError
 
@@ -60,8 +59,6 @@ TRAIN_SEED, HELDOUT_SEED = 0, 1
 """Seeds of the crop draws of the training caches and of the held-out cache."""
 DROP_STREAM = 7_919
 """Offset of the ``rgb_dropout`` generator's seed from ``seed``."""
-PATCH_STREAM = 104_729
-"""Offset of the ``foreign_patches`` generator's seed from ``seed``."""
 GREY = 128 / 255
 """The flat grey of a dropped crop's colours (stage 1 drops to the same 128 of 255)."""
 
@@ -262,8 +259,6 @@ class CropTrainer:
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.drop_gen = torch.Generator().manual_seed(cfg.seed + DROP_STREAM)
         """Draws of ``rgb_dropout`` alone, so that ``rgb_dropout=0`` changes no other draw."""
-        self.patch_gen = torch.Generator().manual_seed(cfg.seed + PATCH_STREAM)
-        """Draws of ``foreign_patches`` alone, likewise."""
         self.step, self.cpu_used, self.wall_used = 0, 0.0, 0.0
         self.losses: list[float] = []
         if state is not None:
@@ -272,8 +267,6 @@ class CropTrainer:
             self.gen.set_state(state["gen"])
             if "drop_gen" in state:  # states written before rgb_dropout lack it
                 self.drop_gen.set_state(state["drop_gen"])
-            if "patch_gen" in state:  # states written before foreign_patches lack it
-                self.patch_gen.set_state(state["patch_gen"])
             self.step, self.cpu_used = int(state["step"]), float(state["cpu_used"])
             self.wall_used = float(state["wall_used"])
             print(f"resumed at step {self.step}, {self.cpu_used / 60:.1f} CPU-min", flush=True)
@@ -313,10 +306,6 @@ class CropTrainer:
         p, n, rgb, fg, cls, kpt = self.train_set.batch(ix, self.cfg.n_points, self.gen, True)
         if self.cfg.rgb_dropout > 0:
             rgb = drop_colours(rgb, self.cfg.rgb_dropout, self.drop_gen)
-        if self.cfg.foreign_patches > 0:
-            p, n, rgb, fg, kpt = attach_foreign_patches(
-                p, n, rgb, fg, kpt, self.cfg.foreign_patches, self.patch_gen
-            )
         err = (self.net(p, n, rgb, cls) - offset_targets(p, kpt)).abs().sum(-1)  # (B, K1, N)
         w = fg[:, None]
         loss = (err * w).sum() / (w.sum() * err.shape[1]).clamp(min=1)
@@ -366,8 +355,7 @@ class CropTrainer:
         doc = dict(
             kind=STATE_KIND, candidate=self.cfg.candidate, net=self.net.state_dict(),
             opt=self.opt.state_dict(), gen=self.gen.get_state(),
-            drop_gen=self.drop_gen.get_state(), patch_gen=self.patch_gen.get_state(),
-            step=self.step,
+            drop_gen=self.drop_gen.get_state(), step=self.step,
             cpu_used=self.cpu_used, wall_used=self.wall_used, obj_ids=self.objects.ids,
             n_out=len(self.objects.keypoints[self.objects.ids[0]]),
             keypoints={str(o): torch.as_tensor(k) for o, k in self.objects.keypoints.items()},
