@@ -1,6 +1,7 @@
 """``so3pose evaluate``: outputs, oracle mode, errors."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -167,3 +168,43 @@ def test_skipped_frames_say_why_once_per_kind(trained_run, tiny_dataset, tmp_pat
     n = len(depth)
     assert lines == [f"{n} frame{'s' if n > 1 else ''} skipped: depth file not found "
                      f"(first: {depth[0]})"], lines  # fmt: skip
+
+
+def test_score_pool_lets_its_workers_exit_before_leaving(monkeypatch):
+    """The pool is closed and joined inside its ``with`` block: leaving the block terminates
+    workers that are still alive, and the resource tracker then warns of leaked semaphores."""
+    import multiprocessing
+
+    from so3pose import scoring
+    from so3pose.engine import evaluate as ev
+
+    calls = []
+
+    class FakePool:
+        def __init__(self, n):
+            calls.append(("start", n))
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            calls.append("terminate")
+
+        def starmap(self, fn, args):
+            return [fn(*a) for a in args]
+
+        def close(self):
+            calls.append("close")
+
+        def join(self):
+            calls.append("join")
+
+    context = type("Context", (), {"Pool": FakePool})()
+    monkeypatch.setattr(multiprocessing, "get_context", lambda method: context)
+    monkeypatch.setattr(scoring, "score_estimates_with_errors", lambda *a: a[2])
+    outs = [
+        ev._ModeOutput(Path(f"m{i}"), False, False, Path(f"m{i}.csv"), [f"e{i}"]) for i in (0, 1)
+    ]
+    cfg = type("Cfg", (), {"jobs": 2, "dataset": ".", "split": "test"})()
+    assert ev._score_modes(cfg, None, set(), outs) == [["e0"], ["e1"]]
+    assert calls == [("start", 2), "close", "join", "terminate"]
