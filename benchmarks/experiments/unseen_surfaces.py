@@ -1,13 +1,14 @@
 """Which uniform-pose crops an upright-trained crop network gets wrong: those that show surfaces
 no upright training view showed.
 
-An object resting upright on a table and seen from 20-80 degrees above it never shows the
+An object resting upright on a table and seen from 20-80 degrees above it hardly ever shows the
 surfaces that face down in its own frame. A uniform rotation of the same object does, about half
 the time; an equivariant network maps rotated copies of the views it was trained on, not surfaces
 it never saw. This script scores a stage-2 file on the ground-truth crops of a split (true
 visible masks, one crop per instance, the crop network alone: no stage 1) and splits the
 instances by the share of their crop points whose normal, turned into the object frame, points
-down (``n_z < -0.5``: hidden from any camera 30 degrees or more above an upright object).
+down (``n_z < -0.5``, tilted more than 30 degrees below the horizontal: on an object resting
+upright these face the table, and the upright test crops hardly contain them).
 
 Usage::
 
