@@ -61,6 +61,7 @@ from so3pose.voting import DEFAULT_BANDWIDTH
 __all__ = [
     "DEFAULT_DRAWS",
     "MIN_CROP_POINTS",
+    "RADIUS_MARGIN",
     "MAIN_PART",
     "CropStage",
     "CropStages",
@@ -75,6 +76,11 @@ MIN_CROP_POINTS = 30
 MAX_BALL_PIXELS = 4096
 """Default of :class:`CropStage`'s ``max_pixels``: the demo's objects (0.35-0.8 m, 240x320)
 have balls of up to ~25 000 pixels, looked at on every 2nd or 3rd row and column."""
+RADIUS_MARGIN = 1.4
+"""Default of :class:`CropStage`'s ``radius_margin``. Against 1.6 (the earlier default), with the
+shipped demo pair, network alone, mean ADD(-S)-0.1d: demo test split +1.0 to +1.4 points over
+three crop seeds, the held-out val split +0.3 to +1.0, an LM-O pair +2.4 (docs/experiments.md):
+the smaller ball keeps out more of the neighbours' pixels that stage 1 labels as the object."""
 DEFAULT_DRAWS = 1
 """Default of :class:`CropStage`'s ``draws``."""
 MAIN_PART = "main"
@@ -126,7 +132,7 @@ class CropStage:
         keypoints: Mapping[int, np.ndarray],
         n_points: int,
         candidate: str = "vn",
-        radius_margin: float = 1.6,
+        radius_margin: float = RADIUS_MARGIN,
         max_link: float = DENSE_LABEL_DIST,
         max_pixels: int | None = MAX_BALL_PIXELS,
         seed: int = 0,
