@@ -529,7 +529,7 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
     # the mug's own (part 'mug'); untrained weights (the time does not depend on them), the noisy
     # outputs' labels as stage 1's. The pairs below use one network for all objects.
     from so3pose.models.crop_nets import make_crop_net
-    from so3pose.stage2 import MAX_BALL_PIXELS, CropStage, CropStages
+    from so3pose.stage2 import MAX_BALL_PIXELS, RADIUS_MARGIN, CropStage, CropStages
 
     n_out = next(iter(kp_model.values())).shape[0]
     crop_net = make_crop_net("canon", len(obj_ids), n_out).to(DEVICE)
@@ -603,6 +603,18 @@ def latency_child(name: str, repeats: int, quick: bool, backends: list[str]) -> 
         (
             "stage 2: crop network's EdgeConv, BN + LeakyReLU on every edge -> pooled first",
             *compare(run_stage2_every_edge, run_stage2_one, repeats),
+        )
+    )
+
+    wide_ball = CropStage(crop_net, obj_ids, kp_obj, 128, radius_margin=1.6)
+
+    def run_stage2_wide_ball():
+        return wide_ball.refine(s2_batch, s2_out, cls_to_obj, image_scale, kp_model)
+
+    pairs.append(
+        (
+            f"stage 2: each object's ball 1.6 -> {RADIUS_MARGIN} x its radius (RADIUS_MARGIN)",
+            *compare(run_stage2_wide_ball, run_stage2_one, repeats),
         )
     )
 
