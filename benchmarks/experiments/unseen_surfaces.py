@@ -31,11 +31,9 @@ import torch
 
 from so3pose.data import bop
 from so3pose.data.crop_cache import CropSet, build_crop_cache
+from so3pose.engine.train_crops import CropObjects, crop_poses
 from so3pose.errors import So3poseError
-from so3pose.geometry.fitting import fit_rigid
-from so3pose.metrics import add_s
 from so3pose.stage2 import load_crop_stage
-from so3pose.voting import mean_shift
 
 DOWN_NZ = -0.5
 """A crop point is on a down-facing surface when its object-frame normal has ``z`` below this."""
@@ -52,27 +50,19 @@ def crop_rows(stage_file: Path, data: Path, split: str, cache: Path) -> list[dic
     build_crop_cache(data, split, kp, cache, per_instance=1, seg_noise=0, store=256, seed=1)
     crops = CropSet.load(cache, stage.obj_ids)
     infos = bop.load_models_info(data / "models" / "models_info.json")
-    verts = {o: bop.load_model(data / "models", o).vertices for o in stage.obj_ids}
-    net, m = stage.net.eval(), stage.n_points
+    ids = sorted(int(o) for o in stage.obj_ids)
+    objects = CropObjects(ids, kp, {o: bop.load_model(data / "models", o).vertices for o in ids},
+                          {o: infos[o] for o in ids})  # fmt: skip
+    m = stage.n_points
+    normals = crops.normals[:, :m].numpy().astype(np.float64)  # the points crop_poses scores
     rows = []
-    with torch.no_grad():
-        for s in range(0, len(crops), 64):
-            ix = torch.arange(s, min(s + 64, len(crops)))
-            p, n, rgb, _, cls, _ = crops.batch(ix, m, None, False)
-            votes = p[:, None] - net(p, n, rgb, cls)  # (B, K+1, m, 3)
-            B, K1 = votes.shape[:2]
-            found, _ = mean_shift(votes.reshape(B * K1, m, 3).double())
-            modes = found.reshape(B, K1, 3).numpy()
-            for b, i in enumerate(ix.tolist()):
-                o, R_gt, t_gt = int(crops.obj_id[i]), crops.R[i], crops.t[i]
-                R, t = fit_rigid(kp[o], modes[b] + crops.centre[i])
-                info = infos[o]
-                err = add_s(R, t, R_gt, t_gt, verts[o], info.is_symmetric) / info.diameter
-                n_obj = n[b].numpy().astype(np.float64) @ R_gt  # rows: R_gt^T n
-                cos = np.clip((np.trace(R @ R_gt.T) - 1) / 2, -1, 1)
-                rows.append({"obj_id": o, "add_err_d": float(err),
-                             "down_share": float((n_obj[:, 2] < DOWN_NZ).mean()),
-                             "rot_err_deg": float(np.degrees(np.arccos(cos)))})  # fmt: skip
+    for i, (o, err, R) in enumerate(crop_poses(stage.net, crops, objects, m)):
+        R_gt = crops.R[i]
+        n_obj = normals[i] @ R_gt  # rows: R_gt^T n
+        cos = np.clip((np.trace(R @ R_gt.T) - 1) / 2, -1, 1)
+        rows.append({"obj_id": o, "add_err_d": err / infos[o].diameter,
+                     "down_share": float((n_obj[:, 2] < DOWN_NZ).mean()),
+                     "rot_err_deg": float(np.degrees(np.arccos(cos)))})  # fmt: skip
     return rows
 
 

@@ -50,7 +50,14 @@ from so3pose.data.crop_cache import CropSet, build_crop_cache, cache_name, offse
 from so3pose.engine.logging_utils import write_json_atomic
 from so3pose.errors import So3poseError
 
-__all__ = ["CropObjects", "CropTrainer", "load_crop_objects", "score_crops", "train_crops"]
+__all__ = [
+    "CropObjects",
+    "CropTrainer",
+    "crop_poses",
+    "load_crop_objects",
+    "score_crops",
+    "train_crops",
+]
 
 STATE_KIND = "so3pose-stage2-training"
 FIELDS = ("candidate", "cpu_min", "steps", "wall_min", "train_loss", "eval_set", "n")
@@ -119,22 +126,24 @@ def crop_objects(
     return CropObjects(sorted(int(o) for o in ids), kp, verts, dict(infos))
 
 
-def score_crops(net: nn.Module, crops: CropSet, objects: CropObjects, m: int) -> dict[str, Any]:
-    """Held-out ADD(-S)-0.1d in % per object (``obj<id>``; "" without held-out instances), the
-    ``mean`` over the objects that have some, and ``n`` instances.
+def crop_poses(
+    net: nn.Module, crops: CropSet, objects: CropObjects, m: int
+) -> list[tuple[int, float, np.ndarray]]:
+    """Per crop of ``crops``, in order: its object id, the ADD(-S) error (metres) and the rotation
+    ``(3, 3)`` of the pose from its votes (module docstring, "Held-out score").
 
     Args:
-        net: crop network (put in eval mode here, back in train mode after).
-        crops: held-out crops; their ``missing`` instances count as failures.
+        net: crop network (put in eval mode here, its mode restored after).
+        crops: the crops; m: points per crop (the first ``m`` stored ones).
         objects: the objects (keypoints, vertices, diameters, symmetries).
-        m: points per crop (the first ``m`` stored ones).
     """
     from so3pose.geometry.fitting import fit_rigid
     from so3pose.metrics import add_s
     from so3pose.voting import mean_shift
 
+    training = net.training
     net.eval()
-    ok = []
+    poses = []
     with torch.no_grad():
         for s in range(0, len(crops), 64):
             ix = torch.arange(s, min(s + 64, len(crops)))
@@ -147,8 +156,23 @@ def score_crops(net: nn.Module, crops: CropSet, objects: CropObjects, m: int) ->
                 o, info = int(crops.obj_id[i]), objects.infos[int(crops.obj_id[i])]
                 R, t = fit_rigid(objects.keypoints[o], modes[b] + crops.centre[i])
                 err = add_s(R, t, crops.R[i], crops.t[i], objects.vertices[o], info.is_symmetric)
-                ok.append((o, err < 0.1 * info.diameter))
-    net.train()
+                poses.append((o, float(err), R))
+    net.train(training)
+    return poses
+
+
+def score_crops(net: nn.Module, crops: CropSet, objects: CropObjects, m: int) -> dict[str, Any]:
+    """Held-out ADD(-S)-0.1d in % per object (``obj<id>``; "" without held-out instances), the
+    ``mean`` over the objects that have some, and ``n`` instances.
+
+    Args:
+        net: crop network (:func:`crop_poses`).
+        crops: held-out crops; their ``missing`` instances count as failures.
+        objects: the objects (keypoints, vertices, diameters, symmetries).
+        m: points per crop (the first ``m`` stored ones).
+    """
+    ok = [(o, err < 0.1 * objects.infos[o].diameter)
+          for o, err, _ in crop_poses(net, crops, objects, m)]  # fmt: skip
     row: dict[str, Any] = {}
     for o in objects.ids:
         hits = [h for oo, h in ok if oo == o]
