@@ -16,7 +16,6 @@ from typing import NamedTuple
 import numpy as np
 
 from so3pose.geometry import icp as icp_refine
-from so3pose.geometry.axis_sweep import near_symmetry_axis, sweep_about_axis
 from so3pose.geometry.pose_search import (
     even_subset,
     explained_points,
@@ -28,13 +27,6 @@ SEARCH_OBSERVED = 150
 """Observed points per object given to the pose search (evenly subsampled)."""
 SEARCH_MODEL = 500
 """Model points per object used by the search's coarse stage and score (evenly subsampled)."""
-AXIS_SWEEP = False
-"""Step 5: after the search, turn the pose of a near-symmetric object (a mug) about its axis
-(:mod:`so3pose.geometry.axis_sweep`)."""
-SWEEP_UNLABELLED = False
-SWEEP_SUPPORT = 0.0
-import os as _os
-SWEEP_ANY = _os.environ.get("SWEEP_ANY") == "1"
 SCENE_EXPLAINED_DIST = 0.01
 """Step 6: a depth point is explained by a posed model within this distance (m); the search's
 own inlier distance."""
@@ -89,11 +81,7 @@ def refine_pose(
     """
     if search:
         depth, K = (labelled.depth, labelled.K) if labelled is not None else (None, None)
-        unlabelled = None
-        if labelled is not None:
-            unlabelled = labelled.points[np.isfinite(labelled.points).all(axis=1) & ~labelled_pixels(labelled, -1 if SWEEP_ANY else 0) if SWEEP_ANY else labelled_pixels(labelled, 0)]
-        return search_then_icp(model, observed, R, t, depth, K, icp_max_iters, icp_max_corr_dist,
-                               unlabelled=unlabelled)  # fmt: skip
+        return search_then_icp(model, observed, R, t, depth, K, icp_max_iters, icp_max_corr_dist)
     R, t, _ = icp_refine(
         model, observed, R, t, max_iters=icp_max_iters, max_corr_dist=icp_max_corr_dist,
         direction="observed_to_model",
@@ -155,7 +143,6 @@ def search_then_icp(
     Kd: np.ndarray | None,
     icp_max_iters: int,
     icp_max_corr_dist: float,
-    unlabelled: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Step 5 for one object: the pose search from ``R, t``, then ICP.
 
@@ -176,17 +163,6 @@ def search_then_icp(
         even_subset(mpts, SEARCH_MODEL), even_subset(obs, SEARCH_OBSERVED), R, t, dmap, Kd,
         max_corr_dist=icp_max_corr_dist,
     )  # fmt: skip
-    if AXIS_SWEEP and (axis := near_symmetry_axis(mpts)) is not None:
-        sweep_obs = even_subset(obs, 2 * SEARCH_OBSERVED)
-        if unlabelled is not None and SWEEP_UNLABELLED and len(unlabelled):
-            centre = R @ mpts.mean(0) + t
-            reach = float(np.linalg.norm(mpts - mpts.mean(0), axis=1).max())
-            near = unlabelled[np.linalg.norm(unlabelled - centre, axis=1) < reach]
-            sweep_obs = np.concatenate([sweep_obs, even_subset(near, SEARCH_OBSERVED)])
-        R, t, _ = sweep_about_axis(
-            even_subset(mpts, SEARCH_MODEL), sweep_obs, R, t, axis,
-            dmap, Kd, max_corr_dist=icp_max_corr_dist, support_weight=SWEEP_SUPPORT,
-        )  # fmt: skip
     R, t, _ = icp_refine(
         mpts, even_subset(obs, 2 * SEARCH_OBSERVED), R, t, max_iters=icp_max_iters,
         max_corr_dist=icp_max_corr_dist, direction="observed_to_model",
