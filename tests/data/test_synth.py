@@ -331,3 +331,28 @@ def test_camera_and_structured_light_sensor(tmp_path, capsys):
     assert main(["synth", "--out", str(out3), *args]) == 0
     marker = json.loads((out3 / "test" / ".synth_config.json").read_text())
     assert marker["sensor"] == "structured-light"
+
+
+def test_one_writer_per_split(tmp_path, capsys):
+    import subprocess
+    import sys
+
+    from so3pose.data.synth import LOCK_NAME
+
+    out = tmp_path / "locked"
+    small = ["--images", "1", "--size", "60x80", "--quiet"]
+    lock = out / "train" / LOCK_NAME
+    lock.parent.mkdir(parents=True)
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        lock.write_text(str(live.pid))  # a live writer holds the split
+        assert main(["synth", "--out", str(out), *small]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"pid {live.pid}" in err[0] and "train" in err[0]
+        assert not (out / "train" / "000000").exists()
+    finally:
+        live.kill()
+        live.wait()
+    lock.write_text(str(live.pid))  # its writer is gone: the lock is stale
+    assert main(["synth", "--out", str(out), *small]) == 0
+    assert not lock.exists() and (out / "train" / "000000" / "scene_gt.json").is_file()

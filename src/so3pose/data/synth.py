@@ -426,6 +426,57 @@ def _prepare_models(out_dir: Path, meshes, infos, mdir, objects) -> None:
     bop.write_models_info(models / "models_info.json", {i: infos[i] for i in meshes})
 
 
+LOCK_NAME = ".synth.lock"
+"""File in a split's folder while a ``synthesize`` writes the split (it holds the writer's pid)."""
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+@contextlib.contextmanager
+def split_lock(split_dir: Path):
+    """Hold ``split_dir/LOCK_NAME`` while writing the split; one writer per split at a time.
+
+    A lock left by a process that no longer runs (killed) is taken over.
+
+    Raises:
+        So3poseError: another live process holds the lock.
+    """
+    split_dir.mkdir(parents=True, exist_ok=True)
+    lock = split_dir / LOCK_NAME
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text().strip() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid and pid != os.getpid() and _pid_alive(pid):
+                raise So3poseError(
+                    f"{split_dir}: another so3pose synth (pid {pid}) is writing this split; "
+                    f"wait for it, or use another --split or --out"
+                ) from None
+            lock.unlink(missing_ok=True)  # stale: its writer is gone
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(str(os.getpid()))
+        break
+    else:
+        raise So3poseError(f"{split_dir}: could not take the lock {lock}")
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+
+
 def synthesize(
     objects: str | Path,
     out_dir: str | Path,
@@ -493,7 +544,16 @@ def synthesize(
     if cfg_path.is_file() and bop.load_json(cfg_path) != stamp:
         raise So3poseError(f"{split_dir}: holds a split made with other settings; use a new --out")
     _prepare_models(out_dir, meshes, infos, mdir, src)  # checks first, then writes
-    split_dir.mkdir(parents=True, exist_ok=True)
+    with split_lock(split_dir):
+        _write_split(out_dir, split_dir, cfg_path, stamp, cfg, meshes, all_meshes, d_ids, progress)
+    return out_dir
+
+
+def _write_split(
+    out_dir: Path, split_dir: Path, cfg_path: Path, stamp: dict, cfg: SynthConfig, meshes: dict,
+    all_meshes: dict, d_ids: list[int], progress: bool,
+) -> None:
+    """The body of :func:`synthesize` under the split's lock: camera, images, BOP files."""
     bop.write_json(cfg_path, stamp)
     K = scaled_K(cfg.height, cfg.width)
     if cfg.camera is not None:
@@ -562,4 +622,3 @@ def synthesize(
             targets += [bop.Target(scene_id, im, i, c) for i, c in sorted(counts.items())]
     if cfg.split.startswith("test"):
         bop.write_targets(bop.targets_file(out_dir, cfg.split), targets)
-    return out_dir
