@@ -550,8 +550,15 @@ def synthesize(
 
 
 def _write_split(
-    out_dir: Path, split_dir: Path, cfg_path: Path, stamp: dict, cfg: SynthConfig, meshes: dict,
-    all_meshes: dict, d_ids: list[int], progress: bool,
+    out_dir: Path,
+    split_dir: Path,
+    cfg_path: Path,
+    stamp: dict,
+    cfg: SynthConfig,
+    meshes: dict,
+    all_meshes: dict,
+    d_ids: list[int],
+    progress: bool,
 ) -> None:
     """The body of :func:`synthesize` under the split's lock: camera, images, BOP files."""
     bop.write_json(cfg_path, stamp)
