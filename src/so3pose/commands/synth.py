@@ -15,7 +15,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="demo|MODELS_DIR",
         help="'demo' (procedural objects) or a BOP models folder",
     )
-    parser.add_argument("--out", required=True, metavar="DIR", help="dataset folder to write")
+    parser.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="dataset folder to write (the same command again resumes a stopped run; one "
+        "synth at a time writes a split)",
+    )
     parser.add_argument("--split", default="train", help="split name, e.g. train or test")
     parser.add_argument("--images", default="10", metavar="N", help="number of images")
     parser.add_argument("--size", default="480x640", metavar="HxW", help="image size")
