@@ -391,6 +391,9 @@ class EvalConfig(RuntimeOptions):
     models_info)."""
     max_frames: int | None = field(default=None, metadata=cli(metavar="N"))
     """Evaluate only the first N frames."""
+    grey: bool = False
+    """Replace every colour image by flat grey (128 of 255, the grey of ``--rgb-dropout``):
+    scores a model on its depth alone."""
 
 
 @dataclass

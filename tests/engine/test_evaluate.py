@@ -208,3 +208,28 @@ def test_score_pool_lets_its_workers_exit_before_leaving(monkeypatch):
     cfg = type("Cfg", (), {"jobs": 2, "dataset": ".", "split": "test"})()
     assert ev._score_modes(cfg, None, set(), outs) == [["e0"], ["e1"]]
     assert calls == [("start", 2), "close", "join", "terminate"]
+
+
+def test_grey_feeds_the_network_flat_grey(trained_run, tiny_dataset, tmp_path, capsys):
+    import cv2
+    import numpy as np
+
+    def flat_share(grey: bool) -> float:
+        """Share of the first overlay's pixels in its most common colour, when that is a grey.
+
+        The overlay is drawn on the network's input image (dimmed), so a flat grey input
+        leaves one colour on all pixels but the drawn models."""
+        out = tmp_path / f"grey_{grey}"
+        argv = ["evaluate", "--run", str(trained_run), "--dataset", str(tiny_dataset),
+                "--split", "test", "--out", str(out), "--device", "cpu", "--overlays", "1",
+                *(["--grey"] if grey else [])]  # fmt: skip
+        assert main(argv) == 0
+        assert json.loads((out / "eval_config.json").read_text())["grey"] is grey
+        img = cv2.imread(str(next((out / "overlays").glob("*.png"))))
+        colours, counts = np.unique(img.reshape(-1, 3), axis=0, return_counts=True)
+        top = colours[np.argmax(counts)]
+        return float(counts.max() / counts.sum()) if (top == top[0]).all() else 0.0
+
+    assert flat_share(grey=True) > 0.5
+    assert flat_share(grey=False) < 0.2
+    capsys.readouterr()

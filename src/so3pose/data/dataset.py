@@ -138,6 +138,8 @@ class PoseDataset(Dataset):
             sampling; one bool for all splits or one per split (e.g. only synthetic ones).
         rgb_dropout: on augmented splits, the probability that a frame's colour image becomes
             flat grey (128); drawn from its own generator, so 0 leaves every draw unchanged.
+        grey: every frame's colour image becomes that flat grey, on every split (evaluating a
+            model on depth alone, as trained with ``rgb_dropout=1``).
         seed: base seed of the per-item random generators.
         image_scale: resize the RGB image by this factor (K scaled with it); points and labels
             still come from the full-resolution depth (see ``so3pose.data.sampling``).
@@ -173,6 +175,7 @@ class PoseDataset(Dataset):
         targets: bool = True,
         rgb_dropout: float = 0.0,
         max_depth: float | None = None,
+        grey: bool = False,
     ) -> None:
         if not obj_ids:
             raise So3poseError("PoseDataset: obj_ids is empty")
@@ -194,6 +197,7 @@ class PoseDataset(Dataset):
         if not 0.0 <= rgb_dropout <= 1.0:
             raise So3poseError(f"rgb_dropout must be a probability in [0, 1], got {rgb_dropout}")
         self.rgb_dropout = float(rgb_dropout)
+        self.grey = bool(grey)
         self.max_depth = check_max_depth(max_depth)
         self.augment = self._per_split(augment, "augment")
         self.depth_fill = self._per_split(depth_fill, "depth_fill")
@@ -246,6 +250,8 @@ class PoseDataset(Dataset):
             drop = np.random.default_rng([self.seed, self.epoch, i, 1])  # own stream
             if self.rgb_dropout > 0 and drop.random() < self.rgb_dropout:
                 frame.rgb = np.full_like(frame.rgb, 128)
+        if self.grey:
+            frame.rgb = np.full_like(frame.rgb, 128)
         frame.depth = beyond_missing(frame.depth, self.max_depth)
         if self.depth_fill[s]:
             from so3pose.data.depth_fill import fill_depth

@@ -186,6 +186,7 @@ def _build_pass(cfg: EvalConfig, outs: dict[str, "_ModeOutput"], with_depth: boo
         max_depth=est.max_depth,
         with_depth=with_depth or est.stage2 is not None,
         targets=cfg.oracle,
+        grey=cfg.grey,
     )
     n_frames = len(data) if cfg.max_frames is None else min(len(data), cfg.max_frames)
     return _Pass(est, _Frames(data, n_frames), list(outs.values()), cfg.oracle, cfg.n_overlays)
