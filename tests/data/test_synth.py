@@ -356,3 +356,20 @@ def test_one_writer_per_split(tmp_path, capsys):
     lock.write_text(str(live.pid))  # its writer is gone: the lock is stale
     assert main(["synth", "--out", str(out), *small]) == 0
     assert not lock.exists() and (out / "train" / "000000" / "scene_gt.json").is_file()
+
+
+def test_a_lock_without_a_pid_is_held_while_fresh(tmp_path, capsys):
+    import os
+
+    from so3pose.data.synth import LOCK_NAME
+
+    out = tmp_path / "fresh"
+    small = ["--images", "1", "--size", "60x80", "--quiet"]
+    lock = out / "train" / LOCK_NAME
+    lock.parent.mkdir(parents=True)
+    lock.write_text("")  # a writer between creating the lock and writing its pid
+    assert main(["synth", "--out", str(out), *small]) == 2
+    assert "another so3pose synth is writing" in capsys.readouterr().err
+    os.utime(lock, (0, 0))  # an empty lock from long ago: its writer died
+    assert main(["synth", "--out", str(out), *small]) == 0
+    assert not lock.exists()

@@ -26,6 +26,7 @@ Test targets of a ``test*`` split (``test_targets_bop19.json`` for ``test``,
 import contextlib
 import logging
 import os
+import time
 import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -451,17 +452,23 @@ def split_lock(split_dir: Path):
     """
     split_dir.mkdir(parents=True, exist_ok=True)
     lock = split_dir / LOCK_NAME
-    for _ in range(2):
+    for _ in range(3):
         try:
             fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
         except FileExistsError:
             try:
                 pid = int(lock.read_text().strip() or 0)
+                age = time.time() - lock.stat().st_mtime
+            except FileNotFoundError:  # its writer just finished: try again
+                continue
             except (OSError, ValueError):
-                pid = 0
-            if pid and pid != os.getpid() and _pid_alive(pid):
+                pid, age = 0, 0.0
+            # No pid yet: a writer between creating the lock and writing its pid, unless old.
+            held = _pid_alive(pid) and pid != os.getpid() if pid else age < 10.0
+            if held:
+                who = f" (pid {pid})" if pid else ""
                 raise So3poseError(
-                    f"{split_dir}: another so3pose synth (pid {pid}) is writing this split; "
+                    f"{split_dir}: another so3pose synth{who} is writing this split; "
                     f"wait for it, or use another --split or --out"
                 ) from None
             lock.unlink(missing_ok=True)  # stale: its writer is gone
