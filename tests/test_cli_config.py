@@ -78,6 +78,7 @@ EVALUATE = RUNTIME | {
     "n_overlays": (["--overlays", "2"], 2),
     "symmetric_ids": (["--symmetric-ids", "1,2"], [1, 2]),
     "max_frames": (["--max-frames", "5"], 5),
+    "grey": (["--grey"], True),
 }
 PREDICT = RUNTIME | {
     "run": (["--run", "r"], "r"),
