@@ -243,14 +243,14 @@ class PoseDataset(Dataset):
         s, j = self.locate(i)
         rng = np.random.default_rng([self.seed, self.epoch, i])
         frame = self.splits[s][j]
+        grey = self.grey
         if self.augment[s]:
             from so3pose.data.augment import degrade
 
             frame.rgb, frame.depth = degrade(frame.rgb, frame.depth, rng)
             drop = np.random.default_rng([self.seed, self.epoch, i, 1])  # own stream
-            if self.rgb_dropout > 0 and drop.random() < self.rgb_dropout:
-                frame.rgb = np.full_like(frame.rgb, 128)
-        if self.grey:
+            grey |= self.rgb_dropout > 0 and drop.random() < self.rgb_dropout
+        if grey:
             frame.rgb = np.full_like(frame.rgb, 128)
         frame.depth = beyond_missing(frame.depth, self.max_depth)
         if self.depth_fill[s]:

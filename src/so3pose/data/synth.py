@@ -464,7 +464,7 @@ def split_lock(split_dir: Path):
             except (OSError, ValueError):
                 pid, age = 0, 0.0
             # No pid yet: a writer between creating the lock and writing its pid, unless old.
-            held = _pid_alive(pid) and pid != os.getpid() if pid else age < 10.0
+            held = (pid != os.getpid() and _pid_alive(pid)) if pid else age < 10.0
             if held:
                 who = f" (pid {pid})" if pid else ""
                 raise So3poseError(
@@ -551,88 +551,75 @@ def synthesize(
     if cfg_path.is_file() and bop.load_json(cfg_path) != stamp:
         raise So3poseError(f"{split_dir}: holds a split made with other settings; use a new --out")
     _prepare_models(out_dir, meshes, infos, mdir, src)  # checks first, then writes
-    with split_lock(split_dir):
-        _write_split(out_dir, split_dir, cfg_path, stamp, cfg, meshes, all_meshes, d_ids, progress)
+    with split_lock(split_dir):  # one writer per split from here on
+        bop.write_json(cfg_path, stamp)
+        K = scaled_K(cfg.height, cfg.width)
+        if cfg.camera is not None:
+            fx, fy, cx, cy = (float(v) for v in cfg.camera)
+            K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        bop.write_json(
+            out_dir / "camera.json",
+            {
+                "cx": float(K[0, 2]),
+                "cy": float(K[1, 2]),
+                "depth_scale": DEPTH_SCALE,
+                "fx": float(K[0, 0]),
+                "fy": float(K[1, 1]),
+                "height": cfg.height,
+                "width": cfg.width,
+            },
+        )
+        renderer = Renderer(all_meshes, cfg.height, cfg.width)
+        split_code = zlib.crc32(cfg.split.encode())
+        parts: dict[int, dict[int, dict]] = {}
+        for idx in tqdm(range(cfg.n_images), desc=f"synth {cfg.split}", disable=not progress):
+            scene_id, im_id = divmod(idx, IMAGES_PER_SCENE)
+            sdir = split_dir / f"{scene_id:06d}"
+            part_path = sdir / ".synth_parts" / f"{im_id:06d}.json"
+            if part_path.is_file():
+                part = bop.load_json(part_path)
+                if all(p.is_file() for p in _image_files(sdir, im_id, len(part["gt"]))):
+                    parts.setdefault(scene_id, {})[im_id] = part
+                    continue
+            rng = np.random.default_rng([cfg.seed, split_code, idx])
+            scene = sample_scene(rng, renderer, sorted(meshes), d_ids, cfg, K)
+            img = render_image(renderer, scene, K, cfg.noise, rng, sensor=cfg.sensor)
+            for d in ("rgb", "depth", "mask", "mask_visib", ".synth_parts"):
+                (sdir / d).mkdir(parents=True, exist_ok=True)
+            _write_image(sdir, im_id, img)
+            part = {
+                "gt": [
+                    [i, np.asarray(R).ravel().tolist(), np.asarray(t).tolist()]
+                    for i, R, t in scene["gt"]
+                ],
+                "info": img["info"],
+            }
+            bop.write_json(part_path, part)
+            parts.setdefault(scene_id, {})[im_id] = part
+        targets = []
+        for scene_id, ims in sorted(parts.items()):
+            sdir = split_dir / f"{scene_id:06d}"
+            gt = {
+                im: [
+                    bop.GTInstance(int(i), np.reshape(R, (3, 3)), np.asarray(t))
+                    for i, R, t in p["gt"]
+                ]
+                for im, p in sorted(ims.items())
+            }
+            bop.write_scene_gt(sdir / "scene_gt.json", gt)
+            bop.write_scene_camera(
+                sdir / "scene_camera.json",
+                {im: bop.CameraInfo(K, DEPTH_SCALE) for im in sorted(ims)},
+            )
+            bop.write_scene_gt_info(
+                sdir / "scene_gt_info.json", {im: p["info"] for im, p in sorted(ims.items())}
+            )
+            for im, p in sorted(ims.items()):
+                counts: dict[int, int] = {}
+                for (i, _, _), info in zip(p["gt"], p["info"], strict=True):
+                    if info["visib_fract"] >= VISIB_TARGET_MIN:
+                        counts[int(i)] = counts.get(int(i), 0) + 1
+                targets += [bop.Target(scene_id, im, i, c) for i, c in sorted(counts.items())]
+        if cfg.split.startswith("test"):
+            bop.write_targets(bop.targets_file(out_dir, cfg.split), targets)
     return out_dir
-
-
-def _write_split(
-    out_dir: Path,
-    split_dir: Path,
-    cfg_path: Path,
-    stamp: dict,
-    cfg: SynthConfig,
-    meshes: dict,
-    all_meshes: dict,
-    d_ids: list[int],
-    progress: bool,
-) -> None:
-    """The body of :func:`synthesize` under the split's lock: camera, images, BOP files."""
-    bop.write_json(cfg_path, stamp)
-    K = scaled_K(cfg.height, cfg.width)
-    if cfg.camera is not None:
-        fx, fy, cx, cy = (float(v) for v in cfg.camera)
-        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    bop.write_json(
-        out_dir / "camera.json",
-        {
-            "cx": float(K[0, 2]),
-            "cy": float(K[1, 2]),
-            "depth_scale": DEPTH_SCALE,
-            "fx": float(K[0, 0]),
-            "fy": float(K[1, 1]),
-            "height": cfg.height,
-            "width": cfg.width,
-        },
-    )
-    renderer = Renderer(all_meshes, cfg.height, cfg.width)
-    split_code = zlib.crc32(cfg.split.encode())
-    parts: dict[int, dict[int, dict]] = {}
-    for idx in tqdm(range(cfg.n_images), desc=f"synth {cfg.split}", disable=not progress):
-        scene_id, im_id = divmod(idx, IMAGES_PER_SCENE)
-        sdir = split_dir / f"{scene_id:06d}"
-        part_path = sdir / ".synth_parts" / f"{im_id:06d}.json"
-        if part_path.is_file():
-            part = bop.load_json(part_path)
-            if all(p.is_file() for p in _image_files(sdir, im_id, len(part["gt"]))):
-                parts.setdefault(scene_id, {})[im_id] = part
-                continue
-        rng = np.random.default_rng([cfg.seed, split_code, idx])
-        scene = sample_scene(rng, renderer, sorted(meshes), d_ids, cfg, K)
-        img = render_image(renderer, scene, K, cfg.noise, rng, sensor=cfg.sensor)
-        for d in ("rgb", "depth", "mask", "mask_visib", ".synth_parts"):
-            (sdir / d).mkdir(parents=True, exist_ok=True)
-        _write_image(sdir, im_id, img)
-        part = {
-            "gt": [
-                [i, np.asarray(R).ravel().tolist(), np.asarray(t).tolist()]
-                for i, R, t in scene["gt"]
-            ],
-            "info": img["info"],
-        }
-        bop.write_json(part_path, part)
-        parts.setdefault(scene_id, {})[im_id] = part
-    targets = []
-    for scene_id, ims in sorted(parts.items()):
-        sdir = split_dir / f"{scene_id:06d}"
-        gt = {
-            im: [
-                bop.GTInstance(int(i), np.reshape(R, (3, 3)), np.asarray(t)) for i, R, t in p["gt"]
-            ]
-            for im, p in sorted(ims.items())
-        }
-        bop.write_scene_gt(sdir / "scene_gt.json", gt)
-        bop.write_scene_camera(
-            sdir / "scene_camera.json", {im: bop.CameraInfo(K, DEPTH_SCALE) for im in sorted(ims)}
-        )
-        bop.write_scene_gt_info(
-            sdir / "scene_gt_info.json", {im: p["info"] for im, p in sorted(ims.items())}
-        )
-        for im, p in sorted(ims.items()):
-            counts: dict[int, int] = {}
-            for (i, _, _), info in zip(p["gt"], p["info"], strict=True):
-                if info["visib_fract"] >= VISIB_TARGET_MIN:
-                    counts[int(i)] = counts.get(int(i), 0) + 1
-            targets += [bop.Target(scene_id, im, i, c) for i, c in sorted(counts.items())]
-    if cfg.split.startswith("test"):
-        bop.write_targets(bop.targets_file(out_dir, cfg.split), targets)
