@@ -126,6 +126,10 @@ def main(argv: list[str] | None = None) -> int:
     except So3poseError as e:
         print(f"so3pose {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # a path that cannot be read or written: name it, no traceback
+        where = f": {e.filename}" if e.filename is not None else ""
+        print(f"so3pose {args.command}: error: {e.strerror or e}{where}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"so3pose {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -182,6 +182,15 @@ def test_bad_input_one_line_error(tmp_path, capsys, args, message):
     assert not (tmp_path / "bad").exists()
 
 
+def test_an_out_folder_that_cannot_be_made_is_one_line(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    out = blocker / "ds"
+    assert main(["synth", "--out", str(out), "--images", "1", "--size", "60x80", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(out) in err and "Traceback" not in err
+
+
 def test_models_dir_and_distractors(shared_data, tmp_path):
     lmo = shared_data / "lmo_models" / "models"
     ycbv = shared_data / "ycbv_models"
